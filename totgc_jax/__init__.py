@@ -1,5 +1,10 @@
 """totgc_jax: time-optimal trajectories under peak and continuous (RMS) limits, in JAX."""
 from .robot import Robot, load_robot
+from .limits import Limits, LimitsError
+from .trajectory import Trajectory
+from .certify import Certificate, certify
+from .plan import PathResult, PlanResult, plan
 
-__all__ = ["Robot", "load_robot"]
+__all__ = ["Robot", "load_robot", "Limits", "LimitsError", "Trajectory", "Certificate", "certify",
+           "PathResult", "PlanResult", "plan"]
 __version__ = "0.1.0"

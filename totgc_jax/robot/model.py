@@ -97,9 +97,9 @@ def _joint_kind(jmodel) -> tuple[str, np.ndarray]:
     if kind in ("PX", "PY", "PZ"):
         return PRISMATIC, np.array(_AXES[kind[1]])
     if kind == "RevoluteUnaligned":
-        return REVOLUTE, np.asarray(jmodel.axis, dtype=float)
+        return REVOLUTE, np.asarray(jmodel.extract().axis, dtype=float)
     if kind == "PrismaticUnaligned":
-        return PRISMATIC, np.asarray(jmodel.axis, dtype=float)
+        return PRISMATIC, np.asarray(jmodel.extract().axis, dtype=float)
     raise ValueError(
         f"unsupported joint type {short!r} (only 1-DOF revolute and prismatic joints are supported; "
         "continuous joints with nq=2 and floating bases are not)"

@@ -1,0 +1,223 @@
+"""plan(): validate, warm-start, solve (jit + vmap over paths), certify, repair.
+
+The solve of one path is two augmented-Lagrangian runs: the peak-only problem on
+a grid with M_i / f intervals per segment (paper eq. 16), then the full problem
+(peak + RMS, eq. 15) started from its upsampled solution. Every path is then
+rebuilt in float64 and certified (certify.py, independent of the solver's model).
+A path that misses the 0.1% tolerance is slowed down uniformly by the smallest
+factor (bisection, <= MAX_SLOWDOWN) that certifies it, reported in ``time_scale``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Optional, Sequence, Union
+
+import numpy as np
+import jax
+import jax.numpy as jnp
+
+from .certify import Certificate, certify
+from .limits import Limits, LimitsError, check_positions, check_rest_feasible
+from .problem import nlp
+from .problem.grid import Grid
+from .robot.model import Robot
+from .solver import alm
+from .trajectory import Trajectory
+
+#: largest uniform slow-down tried to repair a path that just misses certification
+MAX_SLOWDOWN = 1.05
+
+CERTIFIED = "certified"
+INFEASIBLE = "infeasible"
+NOT_CONVERGED = "not_converged"
+
+
+@dataclasses.dataclass(frozen=True)
+class PathResult:
+    """The outcome for one path."""
+
+    T: float  # s (NaN when infeasible)
+    status: str  # "certified" or the failure's name
+    trajectory: Optional[Trajectory]
+    certificate: Optional[Certificate]
+    reason: str = ""  # why the path failed (worst constraint and ratio, or the infeasibility)
+    converged: bool = False
+    time_scale: float = 1.0  # > 1 when the path was slowed down to certify
+    outer_iterations: int = 0
+    inner_iterations: int = 0
+
+    @property
+    def certified(self) -> bool:
+        return self.status == CERTIFIED
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanResult:
+    """Results of a batch of paths (``plan`` returns a PathResult for a single path)."""
+
+    paths: tuple
+
+    @property
+    def T(self) -> np.ndarray:
+        return np.array([p.T for p in self.paths])
+
+    @property
+    def status(self) -> list:
+        return [p.status for p in self.paths]
+
+    @property
+    def trajectory(self) -> list:
+        return [p.trajectory for p in self.paths]
+
+    def __len__(self) -> int:
+        return len(self.paths)
+
+    def __getitem__(self, i) -> PathResult:
+        return self.paths[i]
+
+    def save(self, path) -> None:
+        """Batch npz of CONTRACT section 4 (failed paths: NaN-filled arrays)."""
+        ok = [p.trajectory for p in self.paths if p.trajectory is not None]
+        if not ok:
+            raise ValueError("no path has a trajectory to save")
+        ref = ok[0]
+        out = {}
+        for key in ("t", "q", "qd", "qdd", "tau"):
+            shape = getattr(ref, key).shape
+            out[key] = np.stack([getattr(p.trajectory, key) if p.trajectory is not None else np.full(shape, np.nan)
+                                 for p in self.paths])
+        out["waypoint_index"] = np.stack([ref.waypoint_index] * len(self.paths))
+        out["T"] = self.T
+        out["status"] = np.array(self.status)
+        out["joint_names"] = np.array(ref.joint_names)
+        np.savez(path, **out)
+
+
+def _validate_waypoints(robot: Robot, W) -> np.ndarray:
+    W = np.asarray(W, dtype=float)
+    if W.ndim not in (2, 3):
+        raise ValueError(f"waypoints must have shape (N+1, n) or (B, N+1, n), got {W.shape}")
+    if W.shape[-1] != robot.n:
+        raise ValueError(f"waypoints have {W.shape[-1]} joints, robot {robot.name} has {robot.n}")
+    if W.shape[-2] < 2:
+        raise ValueError(f"a path needs at least 2 waypoints, got {W.shape[-2]}")
+    if W.ndim == 3 and W.shape[0] == 0:
+        raise ValueError("empty batch of paths")
+    if not np.all(np.isfinite(W)):
+        raise ValueError("waypoints contain NaN or inf")
+    return W
+
+
+def infeasibility(robot: Robot, limits: Limits, W) -> str:
+    """Why no trajectory can meet ``limits`` on path W (N+1, n), or '' when none is found.
+
+    Necessary conditions only: every waypoint inside the position limits, and the
+    robot able to rest at the start and end pose (gravity torque within the torque
+    peak and every torque RMS window, which the rest before 0 and after T fills).
+    """
+    try:
+        check_positions(limits, W, robot)
+        check_rest_feasible(robot, limits, np.stack([W[0], W[-1]]))
+    except LimitsError as e:
+        return str(e)
+    return ""
+
+
+@functools.partial(jax.jit, static_argnames=("grid", "opts", "warm_start"))
+def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start: bool):
+    """Batched solve: W (B, N+1, n) -> decision vectors (B, size) and solver diagnostics."""
+
+    def run(layout, lim, Wp, d0, x0):
+        f = lambda x: nlp.objective(layout, x, Wp, d0, lim)
+        g = lambda x, temp: nlp.constraint_values(layout, x, Wp, d0, robot, lim, temp)
+        return alm.solve(f, g, x0, opts)
+
+    def one(Wp):
+        d0 = nlp.initial_durations(Wp, limits)
+        full = nlp.Layout(grid, robot.n)
+        factor = grid.warm_start_factor() if warm_start else 1
+        if factor > 1:
+            coarse = nlp.Layout(grid.coarsen(factor), robot.n)
+            peak = limits.peak_only()
+            r0 = run(coarse, peak, Wp, d0, jnp.zeros(coarse.size, Wp.dtype))
+            durations, V, u = nlp.decode(coarse, r0.x, Wp, d0, peak)
+            x0 = nlp.encode(full, durations, V, jnp.repeat(u, factor, axis=0), d0, limits)
+        else:
+            x0 = jnp.zeros(full.size, Wp.dtype)
+        r = run(full, limits, Wp, d0, x0)
+        return r.x, d0, r.converged, r.violation, r.outer_iterations, r.inner_iterations
+
+    return jax.vmap(one)(W)
+
+
+_decode = jax.jit(nlp.decode, static_argnums=0)
+
+
+def _trajectory64(robot, limits, grid, x, W, d0) -> Trajectory:
+    """The executed trajectory of decision vector x, rebuilt in float64 (waypoints re-projected)."""
+    with jax.enable_x64(True):
+        durations, _, u = _decode(nlp.Layout(grid, robot.n), jnp.asarray(x, jnp.float64),
+                                  jnp.asarray(W, jnp.float64), jnp.asarray(d0, jnp.float64), limits)
+    h = np.asarray(durations)[grid.segment] / np.asarray(grid.intervals, float)[grid.segment]
+    return Trajectory.from_motion(robot, W[0], h, np.asarray(u), grid.waypoint_index)
+
+
+def _certify_or_repair(robot, limits, W, traj: Trajectory):
+    """(trajectory, certificate, time_scale): the smallest slow-down <= MAX_SLOWDOWN that certifies."""
+    cert = certify(robot, limits, W, traj)
+    if cert.certified or cert.status != "violates_limits":
+        return traj, cert, 1.0
+    slow = traj.time_scaled(robot, MAX_SLOWDOWN)
+    slow_cert = certify(robot, limits, W, slow)
+    if not slow_cert.certified:
+        return traj, cert, 1.0
+    lo, hi, best = 1.0, MAX_SLOWDOWN, (slow, slow_cert)
+    for _ in range(12):
+        mid = 0.5 * (lo + hi)
+        cand = traj.time_scaled(robot, mid)
+        c = certify(robot, limits, W, cand)
+        if c.certified:
+            hi, best = mid, (cand, c)
+        else:
+            lo = mid
+    return best[0], best[1], hi
+
+
+def plan(
+    robot: Robot,
+    limits: Limits,
+    W,
+    intervals_per_segment: Union[int, Sequence[int]] = 10,
+    *,
+    warm_start: bool = True,
+    dtype=jnp.float64,
+    options: alm.ALMOptions = alm.ALMOptions(),
+) -> Union[PathResult, PlanResult]:
+    """Time-optimal trajectory through waypoints W under every limit of ``limits``.
+
+    W: (N+1, n) one path -> PathResult; (B, N+1, n) a batch -> PlanResult.
+    dtype: float64 (default) or float32 for the solve; the result is always
+    rebuilt and certified in float64. Raises ValueError on malformed input;
+    limits no trajectory can meet give status "infeasible" with the reason.
+    """
+    limits.validate(robot)
+    W = _validate_waypoints(robot, W)
+    single = W.ndim == 2
+    Wb = W[None] if single else W
+    grid = Grid.make(intervals_per_segment, Wb.shape[1] - 1)
+    reasons = [infeasibility(robot, limits, Wp) for Wp in Wb]
+    todo = [i for i, r in enumerate(reasons) if not r]
+    results: list = [PathResult(np.nan, INFEASIBLE, None, None, reason=r) for r in reasons]
+    if todo:
+        with jax.enable_x64(dtype == jnp.float64):
+            xs, d0s, conv, viol, outer, inner = jax.device_get(
+                _solve_batch(robot, limits, jnp.asarray(Wb[todo], dtype), grid, options, warm_start))
+        for j, i in enumerate(todo):
+            traj = _trajectory64(robot, limits, grid, xs[j], Wb[i], d0s[j])
+            traj, cert, scale = _certify_or_repair(robot, limits, Wb[i], traj)
+            status = CERTIFIED if cert.certified else (NOT_CONVERGED if not conv[j] else cert.status)
+            reason = "" if cert.certified else f"{cert.worst} at {cert.worst_ratio:.4f} x its limit"
+            results[i] = PathResult(traj.T, status, traj, cert, reason, bool(conv[j]), scale,
+                                    int(outer[j]), int(inner[j]))
+    return results[0] if single else PlanResult(tuple(results))

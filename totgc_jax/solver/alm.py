@@ -1,0 +1,83 @@
+"""Augmented-Lagrangian method for  min f(x)  s.t.  g(x) <= 0, knowing nothing of robots.
+
+Powell-Hestenes-Rockafellar form: the inner problem minimises
+
+    f(x) + 1/(2 rho) * sum( max(0, lam + rho g(x))^2 - lam^2 )
+
+then ``lam <- max(0, lam + rho g)``; rho grows when the violation did not fall
+by ``rho_trigger``. ``g`` also receives a smoothing temperature, annealed per outer
+iteration, so that surrogate constraints sharpen as the solve converges.
+"""
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .inner import lbfgs_minimize
+
+
+class ALMOptions(NamedTuple):
+    """Solver settings (hashable: they are static under jit)."""
+
+    outer_iterations: int = 25
+    inner_iterations: int = 150
+    gtol: float = 1e-6
+    rho0: float = 10.0
+    rho_growth: float = 5.0
+    rho_trigger: float = 0.5
+    rho_max: float = 1e7
+    feasibility_tol: float = 1e-4
+    objective_rtol: float = 1e-6
+    temperature0: float = 0.3
+    temperature_decay: float = 0.5
+    temperature_min: float = 1e-3
+
+
+class ALMResult(NamedTuple):
+    x: jax.Array
+    multipliers: jax.Array
+    objective: jax.Array
+    violation: jax.Array  # max(g) at x, 0 when feasible
+    converged: jax.Array  # bool
+    outer_iterations: jax.Array
+    inner_iterations: jax.Array  # total
+
+
+def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALMOptions()) -> ALMResult:
+    """Solve min objective(x) s.t. constraints(x, temperature) <= 0 from x0 (flat vector)."""
+    dt = x0.dtype
+    m = constraints(x0, jnp.asarray(opts.temperature0, dt)).shape[0]
+
+    def outer(carry):
+        x, lam, rho, viol_prev, f_prev, done, k, n_inner = carry
+        temp = jnp.maximum(opts.temperature0 * opts.temperature_decay ** k.astype(dt), opts.temperature_min).astype(dt)
+
+        def lagrangian(z):
+            g = constraints(z, temp)
+            return objective(z) + jnp.sum(jnp.maximum(0.0, lam + rho * g) ** 2 - lam**2) / (2.0 * rho)
+
+        x_new, _, _, its = lbfgs_minimize(lagrangian, x, jnp.where(done, 0, opts.inner_iterations), opts.gtol)
+        x_new = jnp.where(jnp.all(jnp.isfinite(x_new)), x_new, x)
+        g = constraints(x_new, temp)
+        viol = jnp.max(jnp.maximum(g, 0.0))
+        comp = jnp.max(jnp.abs(jnp.maximum(g, -lam / rho)))
+        lam_new = jnp.maximum(0.0, lam + rho * g)
+        grow = comp > opts.rho_trigger * viol_prev
+        rho_new = jnp.where(grow, jnp.minimum(rho * opts.rho_growth, opts.rho_max), rho)
+        f = objective(x_new)
+        at_min_temp = temp <= opts.temperature_min * 1.0001
+        now_done = at_min_temp & (viol <= opts.feasibility_tol) & (jnp.abs(f - f_prev) <= opts.objective_rtol * jnp.abs(f))
+        new = (x_new, lam_new, rho_new, comp, f, now_done, k + 1, n_inner + its)
+        # under vmap a finished member keeps its state while the others go on
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), carry, new)
+
+    def keep_going(carry):
+        return ~carry[5] & (carry[6] < opts.outer_iterations)
+
+    init = (x0, jnp.zeros(m, dt), jnp.asarray(opts.rho0, dt), jnp.asarray(jnp.inf, dt),
+            objective(x0), jnp.asarray(False), jnp.asarray(0), jnp.asarray(0))
+    x, lam, rho, _, f, done, k, n_inner = jax.lax.while_loop(keep_going, outer, init)
+    g = constraints(x, jnp.asarray(opts.temperature_min, dt))
+    return ALMResult(x, lam, f, jnp.max(jnp.maximum(g, 0.0)), done, k, n_inner)

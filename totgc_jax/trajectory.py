@@ -1,0 +1,183 @@
+"""The executed trajectory of CONTRACT section 1: piecewise-constant acceleration.
+
+On interval k = [t_k, t_{k+1}] the acceleration ``qdd[k]`` is constant, so q is
+quadratic and qd linear inside it; before 0 and after T the robot rests at the
+start and end pose. Everything here is plain NumPy float64; torques come from
+the robot's JAX inverse dynamics evaluated in a float64 context.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+from typing import Union
+
+import jax
+import numpy as np
+
+from .robot import Robot
+from .robot.dynamics import inverse_dynamics
+
+_ARRAYS = ("t", "q", "qd", "qdd", "tau", "waypoint_index")
+_inverse_dynamics = jax.jit(inverse_dynamics)
+
+
+def inverse_dynamics64(robot: Robot, q, qd, qdd) -> np.ndarray:
+    """Joint torques (..., n) in N m, computed in float64 (q, qd, qdd broadcast to (..., n)).
+
+    The batch is flattened and zero-padded to a power of two (at least 64), so that one jit
+    compilation serves all calls of similar sizes.
+    """
+    args = np.broadcast_arrays(*[np.asarray(x, dtype=np.float64) for x in (q, qd, qdd)])
+    shape = args[0].shape
+    flat = [x.reshape(-1, shape[-1]) for x in args]
+    size = max(64, 1 << max(len(flat[0]) - 1, 0).bit_length())
+    padded = [np.pad(x, ((0, size - len(x)), (0, 0))) for x in flat]
+    with jax.enable_x64(True):
+        tau = np.asarray(_inverse_dynamics(robot, *padded), dtype=np.float64)
+    return tau[: len(flat[0])].reshape(shape)
+
+
+@dataclasses.dataclass(frozen=True)
+class Samples:
+    """The motion at times t (...) s: q, qd (rad, rad/s), qdd (rad/s^2), tau (N m), each (..., n)."""
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    tau: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Trajectory:
+    """Knots of a double-integrator motion; arrays as in CONTRACT section 4.
+
+    t (M+1,) s; q, qd (M+1, n); qdd (M, n) on each interval; tau (M, n) torque at
+    the left end of each interval; waypoint_index (N+1,) knot of each waypoint.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    tau: np.ndarray
+    waypoint_index: np.ndarray
+    joint_names: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        for name in _ARRAYS:
+            dtype = np.int64 if name == "waypoint_index" else np.float64
+            object.__setattr__(self, name, np.array(getattr(self, name), dtype=dtype))
+        object.__setattr__(self, "joint_names", tuple(str(s) for s in self.joint_names))
+        M, n = self.qdd.shape
+        shapes = dict(t=(M + 1,), q=(M + 1, n), qd=(M + 1, n), tau=(M, n))
+        for name, shape in shapes.items():
+            if getattr(self, name).shape != shape:
+                raise ValueError(f"trajectory field {name!r} has shape {getattr(self, name).shape}, expected {shape}")
+        if self.waypoint_index.ndim != 1:
+            raise ValueError("waypoint_index must be one-dimensional")
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Trajectory):
+            return NotImplemented
+        return self.joint_names == other.joint_names and all(
+            np.array_equal(getattr(self, k), getattr(other, k)) for k in _ARRAYS
+        )
+
+    __hash__ = None  # arrays are mutable
+
+    @classmethod
+    def from_motion(cls, robot: Robot, q0, dt, qdd, waypoint_index) -> "Trajectory":
+        """Roll out the knots from rest at q0 (n,), interval lengths dt (M,) s and accelerations qdd (M, n)."""
+        q0 = np.asarray(q0, dtype=np.float64)
+        dt = np.asarray(dt, dtype=np.float64)
+        qdd = np.asarray(qdd, dtype=np.float64)
+        zero = np.zeros((1, q0.shape[-1]))
+        step = dt[:, None]
+        qd = np.concatenate([zero, np.cumsum(qdd * step, axis=0)])
+        q = q0 + np.concatenate([zero, np.cumsum(qd[:-1] * step + 0.5 * qdd * step**2, axis=0)])
+        t = np.concatenate([[0.0], np.cumsum(dt)])
+        tau = inverse_dynamics64(robot, q[:-1], qd[:-1], qdd)
+        return cls(t, q, qd, qdd, tau, waypoint_index, robot.joint_names)
+
+    @property
+    def T(self) -> float:
+        """Duration in s."""
+        return float(self.t[-1])
+
+    @property
+    def M(self) -> int:
+        """Number of intervals."""
+        return self.qdd.shape[0]
+
+    @property
+    def N(self) -> int:
+        """Number of segments (waypoints minus one)."""
+        return len(self.waypoint_index) - 1
+
+    @property
+    def n(self) -> int:
+        """Number of joints."""
+        return self.q.shape[1]
+
+    @property
+    def dt(self) -> np.ndarray:
+        """Interval lengths (M,) in s."""
+        return np.diff(self.t)
+
+    def local(self, k, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """q, qd, qdd at local time s (s after t_k) inside interval k, broadcast to (..., n).
+
+        k: int array (...); s: array broadcastable to (..., n), e.g. (..., 1).
+        """
+        qdd = self.qdd[k]
+        q = self.q[k] + self.qd[k] * s + 0.5 * qdd * s**2
+        return q, self.qd[k] + qdd * s, np.broadcast_to(qdd, q.shape)
+
+    def evaluate(self, robot: Robot, t) -> Samples:
+        """The executed motion at times t (k,) s, resting outside [0, T].
+
+        At a knot the interval on its right is used (its acceleration and torque);
+        t = T uses the end of the last interval.
+        """
+        t = np.asarray(t, dtype=np.float64)
+        tc = np.clip(t, 0.0, self.T)
+        k = np.clip(np.searchsorted(self.t, tc, side="right") - 1, 0, self.M - 1)
+        q, qd, qdd = self.local(k, (tc - self.t[k])[:, None])
+        before, after = (t < 0.0)[:, None], (t > self.T)[:, None]
+        rest = before | after
+        q = np.where(before, self.q[0], np.where(after, self.q[-1], q))
+        qd = np.where(rest, 0.0, qd)
+        qdd = np.where(rest, 0.0, qdd)
+        return Samples(t, q, qd, qdd, inverse_dynamics64(robot, q, qd, qdd))
+
+    def sample(self, robot: Robot, rate_hz: float) -> Samples:
+        """The motion on the uniform grid 0, 1/rate_hz, ..., with T as the last sample."""
+        count = int(np.floor(self.T * rate_hz + 1e-9))
+        t = np.arange(count + 1) / rate_hz
+        if self.T - t[-1] > 1e-9 / rate_hz:
+            t = np.append(t, self.T)
+        t[-1] = self.T
+        return self.evaluate(robot, t)
+
+    def time_scaled(self, robot: Robot, factor: float) -> "Trajectory":
+        """The same path executed ``factor`` times slower (factor > 1: slower), torques recomputed."""
+        qd = self.qd / factor
+        qdd = self.qdd / factor**2
+        tau = inverse_dynamics64(robot, self.q[:-1], qd[:-1], qdd)
+        return dataclasses.replace(self, t=self.t * factor, qd=qd, qdd=qdd, tau=tau)
+
+    def save(self, path: Union[str, os.PathLike]) -> None:
+        """Write the CONTRACT section 4 ``.npz`` (plus ``joint_names``) to exactly ``path``."""
+        with open(path, "wb") as f:
+            np.savez(f, **{k: getattr(self, k) for k in _ARRAYS}, joint_names=np.array(self.joint_names, dtype=str))
+
+    @classmethod
+    def load(cls, path: Union[str, os.PathLike]) -> "Trajectory":
+        """Read a trajectory ``.npz`` written by :meth:`save` (``joint_names`` optional)."""
+        with np.load(path, allow_pickle=False) as data:
+            missing = [k for k in _ARRAYS if k not in data]
+            if missing:
+                raise ValueError(f"{os.fspath(path)} is not a trajectory file: missing {', '.join(missing)}")
+            names = tuple(data["joint_names"].tolist()) if "joint_names" in data else ()
+            return cls(**{k: data[k] for k in _ARRAYS}, joint_names=names)
