@@ -1,0 +1,125 @@
+"""The planner: certified results, batch = single, infeasibility detection, bad input."""
+import numpy as np
+import pytest
+
+import totgc_jax as tg
+from totgc_jax.certify import certify
+
+K = 4  # intervals per segment: small problems keep compile and solve times short
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return tg.load_robot("ur5")
+
+
+@pytest.fixture(scope="module")
+def limits(robot):
+    return tg.Limits.default(robot, acceleration=10.0)
+
+
+@pytest.fixture(scope="module")
+def paths():
+    rng = np.random.default_rng(7)
+    return rng.uniform(-1.5, 1.5, size=(2, 3, 6))
+
+
+@pytest.fixture(scope="module")
+def batch(robot, limits, paths):
+    return tg.plan(robot, limits, paths, K)
+
+
+@pytest.fixture(scope="module")
+def single(robot, limits, paths):
+    return tg.plan(robot, limits, paths[0], K)
+
+
+def test_batch_paths_are_certified(batch, robot, limits, paths):
+    assert batch.status == ["certified", "certified"]
+    for p, W in zip(batch.paths, paths):
+        # re-check independently of the result's own certificate
+        assert certify(robot, limits, W, p.trajectory).certified
+        assert p.converged
+
+
+def test_solution_is_tight(batch, robot, limits, paths):
+    """1% faster violates a limit: the planner did not leave time on the table."""
+    p = batch[0]
+    faster = p.trajectory.time_scaled(robot, 0.99)
+    assert not certify(robot, limits, paths[0], faster).certified
+
+
+def test_batch_equals_single(batch, single):
+    """Same optimum to the solver's convergence tolerance (XLA batches the kernels differently,
+    so the iterates drift apart at round-off level and meet again at the optimum)."""
+    assert single.certified
+    assert abs(single.T - batch[0].T) <= 1e-7 * single.T
+    np.testing.assert_allclose(single.trajectory.q, batch[0].trajectory.q, atol=1e-5)
+
+
+def test_rms_limits_cost_time(batch, robot, limits, paths):
+    """The peak-only plan of the same path is faster and violates an RMS limit."""
+    fast = tg.plan(robot, limits.peak_only(), paths[0], K)
+    assert fast.certified and fast.T < batch[0].T
+    full = certify(robot, limits, paths[0], fast.trajectory)
+    assert not full.certified and "rms" in full.worst
+
+
+def test_repeated_waypoint_is_a_stop(robot, limits, paths):
+    W = np.stack([paths[0][0], paths[0][1], paths[0][1]])
+    r = tg.plan(robot, limits, W, K)
+    assert r.certified
+    # the second segment shrinks to the shortest duration (1 ms): the robot stops at W[1]
+    k1 = r.trajectory.waypoint_index[1]
+    assert r.T - r.trajectory.t[k1] <= 2e-3
+    assert np.all(np.abs(r.trajectory.qd[k1]) <= limits.acceleration_peak * 2e-3)
+
+
+def test_float32_solve_certifies(robot, limits, paths):
+    import jax.numpy as jnp
+
+    r = tg.plan(robot, limits, paths[0], K, dtype=jnp.float32)
+    assert r.certified, r.reason
+
+
+def test_infeasible_rest_torque(robot, limits, paths):
+    """A 2 s torque RMS limit below the gravity torque at the start pose cannot be met."""
+    W = paths[0].copy()
+    W[0, 1] = 0.0  # shoulder horizontal: large gravity torque
+    G = np.abs(np.asarray(robot.gravity(W[0])))
+    rms = dict(limits.torque_rms)
+    rms["2.0"] = np.minimum(rms["2.0"], np.maximum(0.5 * G, 1e-3))
+    import dataclasses
+
+    bad = dataclasses.replace(limits, torque_rms=rms)
+    r = tg.plan(robot, bad, W, K)
+    assert r.status == "infeasible" and "rest" in r.reason
+    assert r.trajectory is None and np.isnan(r.T)
+
+
+def test_waypoint_outside_position_limits_is_infeasible(robot, limits, paths):
+    W = paths[0].copy()
+    W[1, 2] = 4.0  # elbow limit is pi
+    r = tg.plan(robot, limits, W, K)
+    assert r.status == "infeasible" and "waypoint 1" in r.reason
+
+
+@pytest.mark.parametrize(
+    "W, message",
+    [
+        (np.full((3, 6), np.nan), "NaN"),
+        (np.zeros((3, 5)), "joints"),
+        (np.zeros((1, 6)), "at least 2"),
+        (np.zeros(6), "shape"),
+    ],
+)
+def test_bad_waypoints_raise(robot, limits, W, message):
+    with pytest.raises(ValueError, match=message):
+        tg.plan(robot, limits, W, K)
+
+
+def test_bad_intervals_raise(robot, limits, paths):
+    with pytest.raises(ValueError, match="intervals_per_segment"):
+        tg.plan(robot, limits, paths[0], 1)
+    with pytest.raises(ValueError, match="entries"):
+        tg.plan(robot, limits, paths[0], [4, 4, 4])
