@@ -2,7 +2,8 @@
 
 All functions are pure and jit-compiled at this boundary, accept any leading
 batch shape ``(..., n)``, compute in the dtype of their inputs (float32 or
-float64) and are vmap- and grad-able. Conventions are Pinocchio's: joint frames, spatial quantities
+float64) and are vmap- and grad-able. The joint loops are unrolled at trace time
+(a handful of joints): measured faster to differentiate than a lax.scan. Conventions are Pinocchio's: joint frames, spatial quantities
 expressed in the local joint frame, ``tau = rnea(q, qd, qdd)``.
 """
 from __future__ import annotations
@@ -34,26 +35,23 @@ def _axis_rotation(axis, angle):
     return jnp.eye(3, dtype=axis.dtype) * c + s * K + (1.0 - c) * jnp.outer(axis, axis)
 
 
-def _joint_parameters(robot: Robot, dt):
-    """Per-joint constants stacked on a leading joint axis, in dtype dt (for lax.scan)."""
-    rev = jnp.asarray([kind != PRISMATIC for kind in robot.joint_types], dt)
-    return dict(
-        R0=jnp.asarray(robot.placement_R, dt), p0=jnp.asarray(robot.placement_p, dt),
-        axis=jnp.asarray(robot.axis, dt), rev=rev, mass=jnp.asarray(robot.mass, dt),
-        com=jnp.asarray(robot.com, dt), inertia=jnp.asarray(robot.inertia, dt),
-    )
-
-
-def _joint_transform(P, qi):
-    """Pose (R, p) of a joint's frame in its parent's frame; qi (...,) its coordinate."""
-    R = P["R0"] @ _axis_rotation(P["axis"], qi * P["rev"])
-    p = P["p0"] + _mv(P["R0"], P["axis"] * (qi * (1.0 - P["rev"]))[..., None])
-    return R, p
-
-
-def _require_chain(robot: Robot):
-    if robot.parents != tuple(range(-1, robot.n - 1)):
-        raise ValueError(f"{robot.name}: only serial chains are supported (joint parents {robot.parents})")
+def _joint_transforms(robot: Robot, q):
+    """Per joint: pose (R, p) of joint i's frame in its parent's frame at configuration q."""
+    dt = q.dtype
+    out = []
+    for i, kind in enumerate(robot.joint_types):
+        R0 = jnp.asarray(robot.placement_R[i], dt)
+        p0 = jnp.asarray(robot.placement_p[i], dt)
+        a = jnp.asarray(robot.axis[i], dt)
+        qi = q[..., i]
+        if kind == PRISMATIC:
+            R = jnp.broadcast_to(R0, qi.shape + (3, 3))
+            p = p0 + _mv(R0, a * qi[..., None])
+        else:
+            R = R0 @ _axis_rotation(a, qi)
+            p = jnp.broadcast_to(p0, qi.shape + (3,))
+        out.append((R, p))
+    return out
 
 
 def _check(robot: Robot, *arrays):
@@ -71,59 +69,61 @@ def inverse_dynamics(robot: Robot, q, qd, qdd, gravity: bool = True):
     """Recursive Newton-Euler: joint torques (..., n) in N m (N for prismatic joints).
 
     q (rad), qd (rad/s), qdd (rad/s^2) broadcast to (..., n). ``gravity=False``
-    drops the gravity term (then ``tau = M qdd + C qd``). The two passes over the
-    chain are ``lax.scan`` loops, so compile time does not grow with the joint count.
+    drops the gravity term (then ``tau = M qdd + C qd``).
     """
-    _require_chain(robot)
     q, qd, qdd = _check(robot, q, qd, qdd)
     dt = q.dtype
     batch = q.shape[:-1]
     zero = jnp.zeros(batch + (3,), dt)
     g = jnp.asarray(robot.gravity_vector, dt) if gravity else jnp.zeros(3, dt)
-    P = _joint_parameters(robot, dt)
-    joint_last = lambda x: jnp.moveaxis(x, -1, 0)
-
-    def forward(parent, xs):
-        Pi, qi, qdi, qddi = xs
-        wp, vp, dwp, dvp = parent  # parent motion (base: at rest, accelerating at -g)
-        R, p = _joint_transform(Pi, qi)
-        a, rev = Pi["axis"], Pi["rev"]
-        s_ang, s_lin = a * rev, a * (1.0 - rev)  # motion subspace S = (s_ang, s_lin)
+    X = _joint_transforms(robot, q)
+    n = robot.n
+    w, v, dw, dv, f, t = [None] * n, [None] * n, [None] * n, [None] * n, [None] * n, [None] * n
+    for i in range(n):
+        R, p = X[i]
+        par = robot.parents[i]
+        if par < 0:  # base: at rest, accelerating upwards at -g (gravity trick)
+            wp, vp, dwp, dvp = zero, zero, zero, jnp.broadcast_to(-g, batch + (3,))
+        else:
+            wp, vp, dwp, dvp = w[par], v[par], dw[par], dv[par]
+        # motion of the parent expressed in joint i's frame
         wi = _mtv(R, wp)
         vi = _mtv(R, vp + jnp.cross(wp, p))
-        dwi = _mtv(R, dwp) + s_ang * qddi[..., None] + jnp.cross(wi, s_ang * qdi[..., None])
-        dvi = (_mtv(R, dvp + jnp.cross(dwp, p)) + s_lin * qddi[..., None]
-               + jnp.cross(wi, s_lin * qdi[..., None]) + jnp.cross(vi, s_ang * qdi[..., None]))
-        wi = wi + s_ang * qdi[..., None]
-        vi = vi + s_lin * qdi[..., None]
-        # body force f = I a + v x* I v, I the spatial inertia about the joint origin
-        m, c, Ic = Pi["mass"], Pi["com"], Pi["inertia"]
+        dwi = _mtv(R, dwp)
+        dvi = _mtv(R, dvp + jnp.cross(dwp, p))
+        a = jnp.asarray(robot.axis[i], dt)
+        qdi, qddi = qd[..., i : i + 1], qdd[..., i : i + 1]
+        if robot.joint_types[i] == PRISMATIC:
+            # S = (0, a): v += a qd; a += a qdd + w x a qd
+            dvi = dvi + a * qddi + jnp.cross(wi, a * qdi)
+            vi = vi + a * qdi
+        else:
+            # S = (a, 0): w += a qd; motion cross product v x S qd
+            dwi = dwi + a * qddi + jnp.cross(wi, a * qdi)
+            dvi = dvi + jnp.cross(vi, a * qdi)
+            wi = wi + a * qdi
+        w[i], v[i], dw[i], dv[i] = wi, vi, dwi, dvi
+        # body force f = I a + v x* I v, with I the spatial inertia at the joint origin
+        m = jnp.asarray(robot.mass[i], dt)
+        c = jnp.asarray(robot.com[i], dt)
+        Ic = jnp.asarray(robot.inertia[i], dt)
         h_lin = m * (vi + jnp.cross(wi, c))
         h_ang = _mv(Ic, wi) + jnp.cross(c, h_lin)
         a_lin = m * (dvi + jnp.cross(dwi, c))
         a_ang = _mv(Ic, dwi) + jnp.cross(c, a_lin)
-        f = a_lin + jnp.cross(wi, h_lin)
-        t = a_ang + jnp.cross(wi, h_ang) + jnp.cross(vi, h_lin)
-        return (wi, vi, dwi, dvi), (f, t, R, p)
-
-    base = (zero, zero, zero, jnp.broadcast_to(-g, batch + (3,)))
-    _, (f, t, R, p) = jax.lax.scan(forward, base, (P, joint_last(q), joint_last(qd), joint_last(qdd)))
-
-    def backward(child, xs):
-        fi, ti, Pi, Rc, pc = xs
-        fc, tc = child  # force of the child body, in the child's frame
-        fc_here = _mv(Rc, fc)
-        fi = fi + fc_here
-        ti = ti + _mv(Rc, tc) + jnp.cross(pc, fc_here)
-        tau = jnp.sum(ti * Pi["axis"] * Pi["rev"] + fi * Pi["axis"] * (1.0 - Pi["rev"]), axis=-1)
-        return (fi, ti), tau
-
-    # child transforms shifted by one joint; the last joint has no child
-    eye = jnp.broadcast_to(jnp.eye(3, dtype=dt), R.shape[1:])
-    Rc = jnp.concatenate([R[1:], eye[None]])
-    pc = jnp.concatenate([p[1:], zero[None]])
-    _, tau = jax.lax.scan(backward, (zero, zero), (f, t, P, Rc, pc), reverse=True)
-    return jnp.moveaxis(tau, 0, -1)
+        f[i] = a_lin + jnp.cross(wi, h_lin)
+        t[i] = a_ang + jnp.cross(wi, h_ang) + jnp.cross(vi, h_lin)
+    tau = [None] * n
+    for i in reversed(range(n)):
+        a = jnp.asarray(robot.axis[i], dt)
+        tau[i] = jnp.sum((f[i] if robot.joint_types[i] == PRISMATIC else t[i]) * a, axis=-1)
+        par = robot.parents[i]
+        if par >= 0:
+            R, p = X[i]
+            fp = _mv(R, f[i])
+            f[par] = f[par] + fp
+            t[par] = t[par] + _mv(R, t[i]) + jnp.cross(p, fp)
+    return jnp.stack(tau, axis=-1)
 
 
 @jax.jit
@@ -151,22 +151,18 @@ def mass_matrix(robot: Robot, q):
 @jax.jit
 def joint_poses(robot: Robot, q):
     """World pose of every joint frame: rotations (..., n, 3, 3), positions (..., n, 3)."""
-    _require_chain(robot)
     (q,) = _check(robot, q)
-    dt = q.dtype
-    P = _joint_parameters(robot, dt)
-
-    def step(parent, xs):
-        Pi, qi = xs
-        Rp, pp = parent
-        R, p = _joint_transform(Pi, qi)
-        pose = (Rp @ R, pp + _mv(Rp, p))
-        return pose, pose
-
-    batch = q.shape[:-1]
-    base = (jnp.broadcast_to(jnp.eye(3, dtype=dt), batch + (3, 3)), jnp.zeros(batch + (3,), dt))
-    _, (Rs, ps) = jax.lax.scan(step, base, (P, jnp.moveaxis(q, -1, 0)))
-    return jnp.moveaxis(Rs, 0, -3), jnp.moveaxis(ps, 0, -2)
+    X = _joint_transforms(robot, q)
+    Rs, ps = [], []
+    for i, (R, p) in enumerate(X):
+        par = robot.parents[i]
+        if par < 0:
+            Rs.append(R)
+            ps.append(p)
+        else:
+            Rs.append(Rs[par] @ R)
+            ps.append(ps[par] + _mv(Rs[par], p))
+    return jnp.stack(Rs, axis=-3), jnp.stack(ps, axis=-2)
 
 
 @functools.partial(jax.jit, static_argnames="frame")
