@@ -3,7 +3,7 @@ from .robot import Robot, load_robot
 from .limits import Limits, LimitsError
 from .trajectory import Trajectory
 from .certify import Certificate, certify
-from .plan import PathResult, PlanResult, plan
+from .planner import PathResult, PlanResult, plan
 
 __all__ = ["Robot", "load_robot", "Limits", "LimitsError", "Trajectory", "Certificate", "certify",
            "PathResult", "PlanResult", "plan"]
