@@ -123,3 +123,13 @@ def test_bad_intervals_raise(robot, limits, paths):
         tg.plan(robot, limits, paths[0], 1)
     with pytest.raises(ValueError, match="entries"):
         tg.plan(robot, limits, paths[0], [4, 4, 4])
+
+
+def test_optimal_time_matches_ipopt(batch, robot, limits, paths):
+    """The CasADi + IPOPT formulation of the same model (exact windows) is the optimality reference."""
+    from totgc_jax.baselines.ipopt import solve_ipopt
+
+    for p, W in zip(batch.paths, paths):
+        ref = solve_ipopt(robot, limits, W, K)
+        assert ref.success
+        assert abs(p.T - ref.T) <= 0.005 * ref.T, (p.T, ref.T)

@@ -48,19 +48,19 @@ class ALMResult(NamedTuple):
 def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALMOptions()) -> ALMResult:
     """Solve min objective(x) s.t. constraints(x, temperature) <= 0 from x0 (flat vector)."""
     dt = x0.dtype
-    m = constraints(x0, jnp.asarray(opts.temperature0, dt)).shape[0]
+    m = jax.eval_shape(constraints, x0, jnp.asarray(opts.temperature0, dt)).shape[0]
 
     def outer(carry):
-        x, lam, rho, viol_prev, f_prev, done, k, n_inner = carry
+        x, lam, rho, viol_prev, f_prev, done, k, n_inner, _ = carry
         temp = jnp.maximum(opts.temperature0 * opts.temperature_decay ** k.astype(dt), opts.temperature_min).astype(dt)
 
         def lagrangian(z):
             g = constraints(z, temp)
-            return objective(z) + jnp.sum(jnp.maximum(0.0, lam + rho * g) ** 2 - lam**2) / (2.0 * rho)
+            value = objective(z) + jnp.sum(jnp.maximum(0.0, lam + rho * g) ** 2 - lam**2) / (2.0 * rho)
+            return value, g
 
-        x_new, _, _, its = lbfgs_minimize(lagrangian, x, jnp.where(done, 0, opts.inner_iterations), opts.gtol)
-        x_new = jnp.where(jnp.all(jnp.isfinite(x_new)), x_new, x)
-        g = constraints(x_new, temp)
+        inner = lbfgs_minimize(lagrangian, x, jnp.where(done, 1, opts.inner_iterations), opts.gtol)
+        x_new, g, its = inner.x, inner.aux, inner.evaluations
         viol = jnp.max(jnp.maximum(g, 0.0))
         comp = jnp.max(jnp.abs(jnp.maximum(g, -lam / rho)))
         lam_new = jnp.maximum(0.0, lam + rho * g)
@@ -69,7 +69,7 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
         f = objective(x_new)
         at_min_temp = temp <= opts.temperature_min * 1.0001
         now_done = at_min_temp & (viol <= opts.feasibility_tol) & (jnp.abs(f - f_prev) <= opts.objective_rtol * jnp.abs(f))
-        new = (x_new, lam_new, rho_new, comp, f, now_done, k + 1, n_inner + its)
+        new = (x_new, lam_new, rho_new, comp, f, now_done, k + 1, n_inner + its, viol)
         # under vmap a finished member keeps its state while the others go on
         return jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), carry, new)
 
@@ -77,7 +77,6 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
         return ~carry[5] & (carry[6] < opts.outer_iterations)
 
     init = (x0, jnp.zeros(m, dt), jnp.asarray(opts.rho0, dt), jnp.asarray(jnp.inf, dt),
-            objective(x0), jnp.asarray(False), jnp.asarray(0), jnp.asarray(0))
-    x, lam, rho, _, f, done, k, n_inner = jax.lax.while_loop(keep_going, outer, init)
-    g = constraints(x, jnp.asarray(opts.temperature_min, dt))
-    return ALMResult(x, lam, f, jnp.max(jnp.maximum(g, 0.0)), done, k, n_inner)
+            objective(x0), jnp.asarray(False), jnp.asarray(0), jnp.asarray(0), jnp.asarray(jnp.inf, dt))
+    x, lam, rho, _, f, done, k, n_inner, viol = jax.lax.while_loop(keep_going, outer, init)
+    return ALMResult(x, lam, f, viol, done, k, n_inner)

@@ -1,31 +1,98 @@
-"""Inner minimiser: L-BFGS with a zoom line search (optax), as one jit-able loop."""
+"""Inner minimiser: L-BFGS with a backtracking (Armijo) line search, one evaluation per step.
+
+Written as a single ``lax.while_loop`` whose body evaluates the function and its
+gradient at exactly one trial point: the compiled program holds one copy of the
+function (small compile times, nothing nested under ``vmap``). A rejected trial
+shrinks the step by a safeguarded quadratic interpolation; an accepted one
+updates the curvature memory and computes the next direction by the two-loop
+recursion.
+"""
 from __future__ import annotations
+
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import optax
-import optax.tree_utils as otu
+
+ARMIJO = 1e-4
 
 
-def lbfgs_minimize(fun, x0, max_iter, gtol: float, memory_size: int = 10):
-    """Minimise ``fun`` (flat vector -> scalar) from x0; stops at ``max_iter`` (may be traced) or |grad| < gtol.
+class InnerResult(NamedTuple):
+    x: jax.Array
+    value: jax.Array
+    aux: jax.Array  # the function's auxiliary output at x
+    grad_norm: jax.Array
+    evaluations: jax.Array
 
-    Returns (x, value, grad_norm, iterations). Runs under jit and vmap (a while
-    loop: a batch runs until its slowest member stops).
-    """
-    opt = optax.lbfgs(memory_size=memory_size, linesearch=optax.scale_by_zoom_linesearch(max_linesearch_steps=24))
-    value_and_grad = optax.value_and_grad_from_state(fun)
 
-    def step(carry):
-        x, state, k = carry
-        value, grad = value_and_grad(x, state=state)
-        updates, state = opt.update(grad, state, x, value=value, grad=grad, value_fn=fun)
-        return optax.apply_updates(x, updates), state, k + 1
+def _two_loop(g, S, Y, rho, count, head):
+    """-H g from the memory (S, Y rows, newest at head - 1, ``count`` valid pairs)."""
+    m = S.shape[0]
 
-    def keep_going(carry):
-        _, state, k = carry
-        gnorm = otu.tree_norm(otu.tree_get(state, "grad"))
-        return (k < max_iter) & ((k == 0) | ((gnorm >= gtol) & jnp.isfinite(gnorm)))
+    def back(i, carry):
+        q, alphas = carry
+        j = (head - 1 - i) % m
+        a = jnp.where(i < count, rho[j] * jnp.dot(S[j], q), 0.0)
+        return q - a * Y[j], alphas.at[j].set(a)
 
-    x, state, k = jax.lax.while_loop(keep_going, step, (x0, opt.init(x0), jnp.asarray(0)))
-    return x, otu.tree_get(state, "value"), otu.tree_norm(otu.tree_get(state, "grad")), k
+    q, alphas = jax.lax.fori_loop(0, m, back, (g, jnp.zeros(m, g.dtype)))
+    newest = (head - 1) % m
+    yy = jnp.dot(Y[newest], Y[newest])
+    gamma = jnp.where(count > 0, jnp.dot(S[newest], Y[newest]) / jnp.where(yy > 0, yy, 1.0), 1.0)
+    r = gamma * q
+
+    def forward(i, r):
+        j = (head - count + i) % m
+        b = rho[j] * jnp.dot(Y[j], r)
+        return jnp.where(i < count, r + S[j] * (alphas[j] - b), r)
+
+    return -jax.lax.fori_loop(0, m, forward, r)
+
+
+def lbfgs_minimize(fun: Callable, x0, max_evals, gtol: float, memory: int = 10) -> InnerResult:
+    """Minimise ``fun(x) -> (value, aux)`` from x0 with at most ``max_evals`` evaluations (may be traced)."""
+    dt = x0.dtype
+    vg = jax.value_and_grad(fun, has_aux=True)
+    n = x0.shape[0]
+    # the first step is a zero step: it evaluates x0 at the loop's single call site
+    aux0 = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(fun, x0)[1])
+    init = dict(x=x0, f=jnp.asarray(jnp.inf, dt), aux=aux0, g=jnp.zeros_like(x0), d=jnp.zeros_like(x0),
+                alpha=jnp.asarray(0.0, dt),
+                S=jnp.zeros((memory, n), dt), Y=jnp.zeros((memory, n), dt), rho=jnp.zeros(memory, dt),
+                count=jnp.asarray(0), head=jnp.asarray(0), evals=jnp.asarray(0))
+
+    def keep_going(st):
+        first = st["evals"] == 0
+        return first | ((st["evals"] < max_evals) & (jnp.linalg.norm(st["g"]) >= gtol) & (st["alpha"] > 1e-14))
+
+    def step(st):
+        gd = jnp.dot(st["g"], st["d"])
+        x_t = st["x"] + st["alpha"] * st["d"]
+        (f_t, aux_t), g_t = vg(x_t)
+        first = st["evals"] == 0
+        ok = first | (jnp.isfinite(f_t) & (f_t <= st["f"] + ARMIJO * st["alpha"] * gd))
+        # accepted: update the memory and the direction
+        s, y = x_t - st["x"], g_t - st["g"]
+        sy = jnp.dot(s, y)
+        push = ok & (sy > 1e-12 * jnp.linalg.norm(s) * jnp.linalg.norm(y))
+        h = st["head"]
+        S = jnp.where(push, st["S"].at[h].set(s), st["S"])
+        Y = jnp.where(push, st["Y"].at[h].set(y), st["Y"])
+        rho = jnp.where(push, st["rho"].at[h].set(1.0 / jnp.where(push, sy, 1.0)), st["rho"])
+        head = jnp.where(push, (h + 1) % memory, h)
+        count = jnp.where(push, jnp.minimum(st["count"] + 1, memory), st["count"])
+        d_new = _two_loop(g_t, S, Y, rho, count, head)
+        d_new = jnp.where(jnp.dot(d_new, g_t) < 0, d_new, -g_t)
+        # rejected: shrink the step (quadratic interpolation, kept in [0.1, 0.5] of the step)
+        a = st["alpha"]
+        quad = -gd * a**2 / (2.0 * (jnp.where(jnp.isfinite(f_t), f_t, st["f"] + 1e30) - st["f"] - gd * a))
+        a_shrunk = jnp.clip(quad, 0.1 * a, 0.5 * a)
+        pick = lambda new, old: jnp.where(ok, new, old)
+        # after the first evaluation: a first step of at most 1 in the largest coordinate
+        alpha_next = jnp.where(first, jnp.minimum(1.0, 1.0 / jnp.maximum(jnp.max(jnp.abs(g_t)), 1e-12)), 1.0)
+        return dict(x=pick(x_t, st["x"]), f=pick(f_t, st["f"]), aux=pick(aux_t, st["aux"]), g=pick(g_t, st["g"]),
+                    d=pick(d_new, st["d"]), alpha=jnp.where(ok, alpha_next, a_shrunk).astype(dt),
+                    S=S, Y=Y, rho=rho, count=count, head=head, evals=st["evals"] + 1)
+
+    st = jax.lax.while_loop(keep_going, step, init)
+    return InnerResult(st["x"], st["f"], st["aux"], jnp.linalg.norm(st["g"]), st["evals"])
