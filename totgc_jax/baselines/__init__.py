@@ -1,0 +1,1 @@
+"""Reference planners to compare against: CasADi + IPOPT on the same constraint model."""
