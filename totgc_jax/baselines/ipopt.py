@@ -1,22 +1,36 @@
 """Reference planner: the constraint model of docs/constraint-model.md as one NLP, solved by IPOPT.
 
-Decision variables: segment durations ``Delta_t`` (N,), accelerations ``u`` (M, n),
-and, multiple-shooting style, the knot states ``q, qd`` (M+1, n) with the
-double-integrator recursion as equality constraints. Waypoints, the start at
-rest and the final rest are variable bounds on the knot states, as are the
-velocity peak (qd is linear in an interval, so its extremes are at knots) and the
-acceleration peak. Everything else is a constraint ``g`` with bounds, divided by
-its limit (CONTRACT section 2, docs/constraint-model.md "Scaling"):
+Decision variables (multiple shooting): segment durations ``Delta_t`` (N,), the
+accelerations ``u`` (M, n), the knot states ``q, qd`` (M+1, n) tied by the
+double-integrator recursion (equality constraints), and, for velocity and torque
+when they carry RMS limits, the cumulative integral ``F`` of x^2 at the 2M+1 cell
+boundaries (tied to the Boole cell integrals of the nodes by equalities).
+Waypoints, the start and end at rest, the velocity peak (qd is linear inside an
+interval, so its extremes are at knots) and the acceleration peak are variable
+bounds. Every other constraint is divided by its limit (docs "Scaling"):
 
-- position at the 7 interior nodes of every interval (the knots are variable bounds);
+- position at the 7 interior nodes of every interval (knots: variable bounds);
 - torque at all 9 nodes of every interval, with that interval's acceleration;
-- RMS over the whole motion, per joint, for velocity and torque;
-- RMS windows with the exact piecewise-linear cumulative integral (min/max overlap
-  of every cell with every window edge), for windows starting and ending at each of
-  the 2M+1 cell boundaries, with rest padding outside [0, T].
+- RMS over the whole motion: ``F(T) / T <= rms^2``;
+- RMS windows ``[b_c, b_c + w]`` and ``[b_c - w, b_c]`` for every cell boundary b_c,
+  with the exact piecewise-linear F at the free edge s and rest padding:
+  ``F(s) = x_rest0^2 min(s, 0) + sum_c rho_c clip(s - b_c, 0, L_c) + x_restN^2 max(s - T, 0)``
+  (min/max, no smoothing).
 
-The windows make the reference slow (O(M^2) expressions): it is a check of the JAX
-planner's optimality, not a planner.
+Window bands. Summed over all C = 2M cells, every window row depends on every
+cell of its joint, IPOPT's KKT matrix is dense and each factorisation costs
+O(M^3) (minutes per solve at M = 90). With ``window_band=B`` the sum runs over
+the 2B+1 cells around the cell that holds the edge at a reference point (the
+cells before count fully, through F at the band's first boundary; those after
+not at all): that is the same function wherever the edge stays inside its band.
+After each solve the edges are checked against their bands (an edge may not end
+in a band's outermost cell, unless the band reaches 0 or T); where one left, the
+bands are re-centred on the solution and IPOPT restarts from it. The result is
+therefore a KKT point of the exact, all-cell model. ``window_band=None`` sums
+over all cells (one solve, no check).
+
+The reference is slow by design (exact min/max overlaps, IPOPT on CPU): it
+checks the JAX planner's optimality, it is not a planner.
 """
 from __future__ import annotations
 
@@ -28,7 +42,7 @@ import casadi as ca
 import jax
 import numpy as np
 
-from ..limits import Limits
+from ..limits import WHOLE, Limits
 from ..robot.model import Robot
 from ..trajectory import Trajectory
 from .casadi_dynamics import inverse_dynamics_function
@@ -41,6 +55,11 @@ _BOOLE = np.array([7.0, 32.0, 12.0, 32.0, 7.0]) / 180.0
 MIN_DURATION = 1e-3
 #: the initial guess's segment durations are this times the slowest joint's rest-to-rest time
 SAFETY_FACTOR = 1.5
+#: default half-width of a window band, in cells (see the module docstring)
+WINDOW_BAND = 8
+#: most IPOPT solves of the full problem while window bands are re-centred
+MAX_BAND_ROUNDS = 6
+_KINDS = ("velocity", "torque")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,11 +67,13 @@ class IpoptResult:
     """Outcome of :func:`solve_ipopt`.
 
     T: duration (s); durations: segment durations (N,) s; qdd: accelerations (M, n);
-    trajectory: the executed motion rolled out from (durations, qdd);
-    success / ipopt_status / iterations: IPOPT's verdict and iteration count on the
-    full problem (warm_start_iterations: on the peak-only warm start, 0 without);
-    wall_time: total s, warm start included; build_time: s to build the full NLP;
-    warm_start_time: s spent on the warm start (its build and solve).
+    trajectory: the executed motion rolled out from (durations, qdd).
+    success: IPOPT's return status of the last solve is a success (and the window
+    edges lie in their bands); ipopt_status: that status, or "Window_Bands_Not_Settled";
+    iterations: IPOPT iterations on the full problem, all rounds; rounds: full solves
+    (> 1 when window bands were re-centred); warm_start_iterations: on the peak-only
+    warm start (0 without). wall_time: total s, warm start included; build_time: s
+    spent building the full NLPs; warm_start_time: s of the warm start (build and solve).
     """
 
     T: float
@@ -66,13 +87,17 @@ class IpoptResult:
     build_time: float
     warm_start_time: float
     warm_start_iterations: int = 0
+    rounds: int = 1
 
 
 def segment_intervals(intervals_per_segment: Union[int, Sequence[int]], N: int) -> np.ndarray:
-    """Intervals per segment M_i as an (N,) int array (from one int or N ints >= 1)."""
-    Ms = np.broadcast_to(np.asarray(intervals_per_segment), (N,)).astype(int)
-    if np.any(Ms < 1) or not np.array_equal(Ms, np.broadcast_to(np.asarray(intervals_per_segment), (N,))):
-        raise ValueError(f"intervals_per_segment must be positive integers (one, or one per segment), got {intervals_per_segment!r}")
+    """Intervals per segment M_i as an (N,) int array, from one int or N ints >= 1."""
+    given = np.broadcast_to(np.asarray(intervals_per_segment), (N,))
+    Ms = given.astype(int)
+    if np.any(Ms < 1) or not np.array_equal(Ms, given):
+        raise ValueError(
+            f"intervals_per_segment must be positive integers (one, or one per segment), got {intervals_per_segment!r}"
+        )
     return Ms
 
 
@@ -92,13 +117,12 @@ def rest_to_rest_time(d: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray
 
 
 def initial_guess(W: np.ndarray, Ms: np.ndarray, limits: Limits) -> tuple[np.ndarray, np.ndarray]:
-    """Simple start: each segment rest-to-rest.
+    """Simple start: every segment rest-to-rest.
 
     Durations: SAFETY_FACTOR x the slowest joint's trapezoid time (velocity and
-    acceleration peaks only; at least 0.1 s). Accelerations: per segment the
-    minimal-norm piecewise-constant profile over its M_i intervals that moves from
-    rest to rest by W_i - W_{i-1} (a linear ramp).
-    Returns durations (N,) and u (M, n).
+    acceleration peaks only; at least 0.1 s). Accelerations: per segment, the
+    minimal-norm piecewise-constant profile on its M_i intervals that moves from
+    rest to rest by W_i - W_{i-1} (a linear ramp). Returns durations (N,), u (M, n).
     """
     d = np.diff(W, axis=0)
     v, a = np.asarray(limits.velocity_peak), np.asarray(limits.acceleration_peak)
@@ -106,9 +130,8 @@ def initial_guess(W: np.ndarray, Ms: np.ndarray, limits: Limits) -> tuple[np.nda
     u = []
     for Mi, Ti, di in zip(Ms, durations, d):
         h = Ti / Mi
-        k = np.arange(Mi)
-        # final velocity sum(u) h = 0, final position sum(u (M_i - k - 1/2)) h^2 = d
-        A = np.stack([np.full(Mi, h), (Mi - k - 0.5) * h**2])
+        # final velocity: sum_k u_k h = 0; final position: sum_k u_k (M_i - k - 1/2) h^2 = d
+        A = np.stack([np.full(Mi, h), (Mi - np.arange(Mi) - 0.5) * h**2])
         u.append(np.linalg.pinv(A) @ np.stack([np.zeros_like(di), di]))
     return durations, np.concatenate(u)
 
@@ -121,8 +144,14 @@ def rollout(q0: np.ndarray, h: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, n
     return q, qd
 
 
+def _gravity64(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """Gravity torque G(q) (n,) in float64."""
+    with jax.enable_x64(True):
+        return np.asarray(robot.gravity(np.asarray(q, dtype=np.float64)), dtype=np.float64)
+
+
 def _interval_function(robot: Robot) -> ca.Function:
-    """One interval (q0, qd0, u, h) -> node positions, velocities, torques (n, 9), cell integrals of qd^2, tau^2 (n, 2)."""
+    """One interval (q0, qd0, u, h) -> node q, qd, tau (n, 9); cell integrals of qd^2, tau^2 (n, 2)."""
     n = robot.n
     q0, qd0, u = (ca.SX.sym(s, n) for s in ("q0", "qd0", "u"))
     h = ca.SX.sym("h")
@@ -138,34 +167,55 @@ def _interval_function(robot: Robot) -> ca.Function:
     return ca.Function("interval", [q0, qd0, u, h], [Q, V, TAU, cells(V**2), cells(TAU**2)])
 
 
-def _gravity64(robot: Robot, q: np.ndarray) -> np.ndarray:
-    """Gravity torque G(q) (n,) in float64."""
-    with jax.enable_x64(True):
-        return np.asarray(robot.gravity(np.asarray(q, dtype=np.float64)), dtype=np.float64)
+# ---------------------------------------------------------------- window bands (numeric)
+
+
+def _window_edges(b: np.ndarray, w: float) -> np.ndarray:
+    """Free edges (2C,) of the windows [b_c, b_c + w] (c < C), then [b_c - w, b_c] (c > 0)."""
+    return np.concatenate([b[:-1] + w, b[1:] - w])
+
+
+def _edge_cells(b: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Index of the cell holding each time s (before 0: cell 0; after T: the last)."""
+    return np.clip(np.searchsorted(b, s, side="right") - 1, 0, len(b) - 2)
+
+
+def _band_starts(b: np.ndarray, w: float, width: int) -> np.ndarray:
+    """First cell of each edge's band of ``width`` cells, centred on the edge's cell at boundaries b."""
+    C = len(b) - 1
+    return np.clip(_edge_cells(b, _window_edges(b, w)) - width // 2, 0, C - width)
+
+
+def _bands_hold(b: np.ndarray, w: float, starts: np.ndarray, width: int) -> bool:
+    """Whether every edge lies in its band, off the band's outermost cells unless the band reaches 0 or T."""
+    C = len(b) - 1
+    k = _edge_cells(b, _window_edges(b, w))
+    last = starts + width - 1
+    return bool(np.all(((k > starts) | (starts == 0)) & ((k < last) | (last == C - 1)) & (k >= starts) & (k <= last)))
+
+
+# ---------------------------------------------------------------- constraint families
+# Matrices are (n, K), one row per joint; every bound is a scalar.
 
 
 class _Constraints:
-    """Accumulates constraint blocks g with their bounds."""
+    """Constraint blocks g with their scalar bounds."""
 
     def __init__(self):
         self.g, self.lb, self.ub = [], [], []
 
-    def add(self, g, lb, ub):
+    def add(self, g, lb: float, ub: float):
         g = ca.vec(g)
         self.g.append(g)
-        self.lb.append(np.broadcast_to(np.asarray(lb, dtype=float).reshape(-1, 1) if np.ndim(lb) else lb, g.shape).ravel(order="F"))
-        self.ub.append(np.broadcast_to(np.asarray(ub, dtype=float).reshape(-1, 1) if np.ndim(ub) else ub, g.shape).ravel(order="F"))
+        self.lb.append(np.full(g.shape[0], lb))
+        self.ub.append(np.full(g.shape[0], ub))
 
     def vectors(self):
         return ca.vertcat(*self.g), np.concatenate(self.lb), np.concatenate(self.ub)
 
 
-# ---------------------------------------------------------------- constraint families
-# Matrices are (n, K): one row per joint, so per-joint limits broadcast as (n, 1).
-
-
 def _dynamics(con, Q, V, U, h):
-    """Double-integrator recursion between the knot states (multiple shooting)."""
+    """Double-integrator recursion between the knot states."""
     h = ca.repmat(h, Q.shape[0], 1)
     con.add(Q[:, 1:] - Q[:, :-1] - V[:, :-1] * h - 0.5 * U * h**2, 0.0, 0.0)
     con.add(V[:, 1:] - V[:, :-1] - U * h, 0.0, 0.0)
@@ -184,119 +234,140 @@ def _torque(con, tau_nodes, limits):
     con.add(tau_nodes / np.asarray(limits.torque_peak)[:, None], -1.0, 1.0)
 
 
-def _window_mean_squares(I, L, T, rest0, restN, w):
-    """Mean square of x over the windows [b_c, b_c + w] (c < C) and [b_c - w, b_c] (c > 0), (n, 2C).
+def _cumulative(con, F, integrals):
+    """F (n, C+1), F[:, 0] = 0 (a bound), grows by each cell integral (n, C)."""
+    con.add(F[:, 1:] - F[:, :-1] - integrals, 0.0, 0.0)
 
-    I: cell integrals of x^2 (n, C); L: cell lengths (1, C); rest0, restN: x^2 at rest
-    before 0 and after T (n, 1). F, the cumulative integral, is linear inside each cell
-    and continues with the rest densities outside [0, T]; at a free window edge
-    F(s) = rest0 min(s, 0) + sum_c rho_c clip(s - b_c, 0, L_c) + restN max(s - T, 0).
-    The windows [-w, 0] and [T, T + w] lie wholly at rest: constants, left out.
+
+def _window_mean_squares(F, b, L, rest0, restN, w, starts, width):
+    """Mean square of x over the windows of :func:`_window_edges`, (n, 2C).
+
+    F: cumulative integral at the cell boundaries (n, C+1); b: the boundaries (1, C+1),
+    b_C = T; L: cell lengths (1, C); rest0, restN: x^2 at rest before 0 and after T
+    (n, 1); starts (2C,), width: each free edge's band of cells (all cells: starts 0,
+    width C). The windows [-w, 0] and [T, T + w] lie wholly at rest: constants, left out.
     """
-    n, C = I.shape
-    b = ca.horzcat(ca.MX(1, 1), ca.cumsum(L, 1))  # (1, C+1) cell boundaries, b_C = T
-    F_b = ca.horzcat(ca.MX(n, 1), ca.cumsum(I, 1))  # F at the boundaries, exact
-    rho = I / ca.repmat(L, n, 1)
-
-    def F(s):  # s: (1, E) free edges -> (n, E)
-        E = s.shape[1]
-        overlap = ca.fmin(ca.fmax(ca.repmat(s.T, 1, C) - ca.repmat(b[:, :-1], E, 1), 0), ca.repmat(L, E, 1))
-        return ca.mtimes(rho, overlap.T) + ca.mtimes(rest0, ca.fmin(s, 0)) + ca.mtimes(restN, ca.fmax(s - T, 0))
-
-    forward = F(b[:, :-1] + w) - F_b[:, :-1]
-    backward = F_b[:, 1:] - F(b[:, 1:] - w)
+    n, C = F.shape[0], F.shape[1] - 1
+    T = b[:, C]
+    rho = (F[:, 1:] - F[:, :-1]) / ca.repmat(L, n, 1)  # density of each cell
+    s = ca.horzcat(b[:, :-1] + w, b[:, 1:] - w)  # (1, 2C) free edges
+    F_s = F[:, starts.tolist()] + ca.mtimes(rest0, ca.fmin(s, 0)) + ca.mtimes(restN, ca.fmax(s - T, 0))
+    for j in range(width):
+        cell = (starts + j).tolist()
+        overlap = ca.fmin(ca.fmax(s - b[:, cell], 0), L[:, cell])
+        F_s = F_s + rho[:, cell] * ca.repmat(overlap, n, 1)
+    forward = F_s[:, :C] - F[:, :-1]
+    backward = F[:, 1:] - F_s[:, C:]
     return ca.horzcat(forward, backward) / w
 
 
-def _rms(con, I, L, T, rest0, restN, rms: dict):
-    """RMS limits of one quantity: whole motion and every window, as mean square / rms^2 <= 1."""
+def _rms(con, F, b, L, rest0, restN, scale, rms: dict, bands: dict):
+    """RMS limits of one quantity, as mean square / rms^2 <= 1; ``scale`` (n,): the unit of F, x^2 s."""
+    T = b[:, -1]
     for key, limit in rms.items():
-        scale = 1.0 / np.asarray(limit, dtype=float)[:, None] ** 2
-        if key == "whole":
-            con.add(ca.sum2(I) / T * scale, -np.inf, 1.0)
+        factor = ca.DM(np.asarray(scale) / np.asarray(limit, dtype=float) ** 2)
+        if key == WHOLE:
+            con.add(F[:, -1] / T * factor, -np.inf, 1.0)
         else:
-            con.add(_window_mean_squares(I, L, T, rest0, restN, float(key)) * scale, -np.inf, 1.0)
+            ms = _window_mean_squares(F, b, L, rest0, restN, float(key), *bands[float(key)])
+            con.add(ms * ca.repmat(factor, 1, ms.shape[1]), -np.inf, 1.0)
 
 
 # ---------------------------------------------------------------- the NLP
 
 
 class _NLP:
-    """The NLP for one (robot, limits, W, M_i).
+    """The NLP for one (robot, limits, W, M_i), with window bands centred at ``reference`` durations.
 
-    Variables (blocks, in this order): Delta_t (N,); u (n, M); knot states q, qd
-    (n, M+1); and for velocity and torque, when they have RMS limits, the cell
-    integrals of x^2 divided by the peak^2, y (n, 2M), tied to the nodes by
-    equality constraints. Lifting y keeps every window constraint a function of y
-    and Delta_t alone; without it each window row depends on every torque node,
-    and building and evaluating the derivatives costs ~100x more.
+    Variables (blocks, in this order): Delta_t (N,); u (n, M); knots q, qd (n, M+1);
+    F_velocity, F_torque (n, 2M+1) where that quantity has RMS limits, in units of
+    peak^2 s (so F ~ T).
     """
 
-    def __init__(self, robot: Robot, limits: Limits, W: np.ndarray, Ms: np.ndarray, ipopt_options: dict):
+    def __init__(self, robot, limits, W, Ms, ipopt_options, window_band, reference):
         start = time.perf_counter()
         n, N, M = robot.n, len(Ms), int(Ms.sum())
-        self.W, self.n, self.N, self.M = W, n, N, M
+        self.W, self.n, self.N, self.M, self.C = W, n, N, M, 2 * M
         self.waypoint_index = np.concatenate([[0], np.cumsum(Ms)])
         seg = np.repeat(np.arange(N), Ms)
         self.S = np.zeros((M, N))  # interval lengths h = S @ Delta_t
         self.S[np.arange(M), seg] = 1.0 / Ms[seg]
         self.interval = _interval_function(robot).map(M)
+        self.width = self.C if window_band is None else min(2 * window_band + 1, self.C)
+        windows = sorted({float(k) for kind in _KINDS for k in getattr(limits, f"{kind}_rms") if k != WHOLE})
+        self.bands = {w: (_band_starts(self.boundaries(reference), w, self.width), self.width) for w in windows}
 
         Dt = ca.MX.sym("Delta_t", N)
         U, Q, V = ca.MX.sym("u", n, M), ca.MX.sym("q", n, M + 1), ca.MX.sym("qd", n, M + 1)
         self.blocks = {"Delta_t": Dt, "u": U, "q": Q, "qd": V}
         h = ca.mtimes(ca.DM(self.S), Dt).T  # (1, M)
-        T = ca.sum1(Dt)
+        L = ca.reshape(ca.repmat(0.5 * h, 2, 1), 1, self.C)  # cell lengths, in time order
+        b = ca.horzcat(ca.MX(1, 1), ca.cumsum(L, 1))  # cell boundaries (1, C+1)
         q_nodes, _, tau_nodes, *integrals = self.interval(Q[:, :-1], V[:, :-1], U, h)
-        L = ca.reshape(ca.repmat(0.5 * h, 2, 1), 1, 2 * M)  # cell lengths (1, 2M), in time order
 
         con = _Constraints()
         _dynamics(con, Q, V, U, h)
         _position(con, q_nodes, limits)
         _torque(con, tau_nodes, limits)
-        G0, GN = (_gravity64(robot, W[i])[:, None] ** 2 for i in (0, -1))
-        rest = {"velocity": (np.zeros((n, 1)), np.zeros((n, 1))), "torque": (G0, GN)}
-        self.peak2 = {}
-        for kind, I in zip(("velocity", "torque"), integrals):
+        G0, GN = (_gravity64(robot, W[i]) ** 2 for i in (0, -1))
+        rest = {"velocity": (np.zeros(n), np.zeros(n)), "torque": (G0, GN)}
+        self.scale = {}  # unit of F per quantity: peak^2
+        for kind, I in zip(_KINDS, integrals):
             rms = getattr(limits, f"{kind}_rms")
             if rms:
-                peak2 = np.asarray(getattr(limits, f"{kind}_peak"), dtype=float)[:, None] ** 2
-                Y = self.blocks[f"y_{kind}"] = ca.MX.sym(f"y_{kind}", n, 2 * M)
-                self.peak2[kind] = peak2
-                con.add(I / peak2 - Y, 0.0, 0.0)
-                _rms(con, Y * ca.repmat(peak2, 1, 2 * M), L, T, *(ca.DM(r) for r in rest[kind]), rms)
+                scale = self.scale[kind] = np.asarray(getattr(limits, f"{kind}_peak"), dtype=float) ** 2
+                F = self.blocks[f"F_{kind}"] = ca.MX.sym(f"F_{kind}", n, self.C + 1)
+                _cumulative(con, F, I / ca.repmat(ca.DM(scale), 1, self.C))
+                r0, rN = (ca.DM(r / scale) for r in rest[kind])
+                _rms(con, F, b, L, r0, rN, scale, rms, self.bands)
         g, self.lbg, self.ubg = con.vectors()
 
         self.lbx, self.ubx = self._variable_bounds(limits)
-        x = ca.vertcat(*[ca.vec(b) for b in self.blocks.values()])
-        self.solver = ca.nlpsol("totgc_ipopt", "ipopt", {"x": x, "f": T, "g": g}, ipopt_options)
+        x = ca.vertcat(*[ca.vec(v) for v in self.blocks.values()])
+        self.solver = ca.nlpsol("totgc_ipopt", "ipopt", {"x": x, "f": ca.sum1(Dt), "g": g}, ipopt_options)
         self.build_time = time.perf_counter() - start
 
+    def boundaries(self, durations) -> np.ndarray:
+        """Cell boundaries (C+1,) s at the given segment durations."""
+        L = np.repeat(self.S @ durations / 2.0, 2)
+        return np.concatenate([[0.0], np.cumsum(L)])
+
+    def bands_hold(self, durations) -> bool:
+        """Whether every window edge lies inside its band at these durations (always, with all cells)."""
+        b = self.boundaries(durations)
+        return all(_bands_hold(b, w, starts, width) for w, (starts, width) in self.bands.items())
+
     def _variable_bounds(self, limits):
-        """lbx, ubx: waypoints, start and end at rest, velocity and acceleration peaks, y >= 0."""
-        n, M = self.n, self.M
+        """lbx, ubx: waypoints, start and end at rest, velocity and acceleration peaks, F_0 = 0."""
+        n, M, C = self.n, self.M, self.C
         q_lo = np.tile(np.asarray(limits.position_lower, dtype=float)[:, None], (1, M + 1))
         q_hi = np.tile(np.asarray(limits.position_upper, dtype=float)[:, None], (1, M + 1))
         q_lo[:, self.waypoint_index] = q_hi[:, self.waypoint_index] = self.W.T
         v = np.tile(np.asarray(limits.velocity_peak, dtype=float)[:, None], (1, M + 1))
         v[:, [0, -1]] = 0.0
         a = np.tile(np.asarray(limits.acceleration_peak, dtype=float)[:, None], (1, M))
-        bounds = {"Delta_t": (np.full(self.N, MIN_DURATION), np.full(self.N, np.inf)),
-                  "u": (-a, a), "q": (q_lo, q_hi), "qd": (-v, v)}
-        for kind in self.peak2:  # y >= 0 follows from its definition: a bound would be degenerate where x ~ 0
-            bounds[f"y_{kind}"] = (np.full((n, 2 * M), -np.inf), np.full((n, 2 * M), np.inf))
+        bounds = {
+            "Delta_t": (np.full(self.N, MIN_DURATION), np.full(self.N, np.inf)),
+            "u": (-a, a),
+            "q": (q_lo, q_hi),
+            "qd": (-v, v),
+        }
+        for kind in self.scale:  # F >= 0 follows from its definition: no bound (it would be degenerate)
+            F_lo, F_hi = np.full((n, C + 1), -np.inf), np.full((n, C + 1), np.inf)
+            F_lo[:, 0] = F_hi[:, 0] = 0.0
+            bounds[f"F_{kind}"] = (F_lo, F_hi)
         lo, hi = zip(*(bounds[name] for name in self.blocks))
-        return np.concatenate([b.ravel(order="F") for b in lo]), np.concatenate([b.ravel(order="F") for b in hi])
+        return np.concatenate([x.ravel(order="F") for x in lo]), np.concatenate([x.ravel(order="F") for x in hi])
 
     def pack(self, durations, u):
-        """x from durations (N,) and u (M, n): knot states rolled out, y evaluated at them."""
+        """x from durations (N,) and u (M, n): knot states rolled out, F integrated at them."""
         h = self.S @ durations
         q, qd = rollout(self.W[0], h, u)
         values = {"Delta_t": durations, "u": u.T, "q": q.T, "qd": qd.T}
         integrals = self.interval(q.T[:, :-1], qd.T[:, :-1], u.T, h[None, :])[3:]
-        for kind, I in zip(("velocity", "torque"), integrals):
-            if kind in self.peak2:
-                values[f"y_{kind}"] = np.asarray(I) / self.peak2[kind]
+        for kind, I in zip(_KINDS, integrals):
+            if kind in self.scale:
+                values[f"F_{kind}"] = np.cumsum(np.hstack([np.zeros((self.n, 1)), np.asarray(I)]), axis=1) / self.scale[kind][:, None]
         return np.concatenate([np.ravel(values[name], order="F") for name in self.blocks])
 
     def unpack(self, x):
@@ -311,15 +382,9 @@ class _NLP:
 
 
 def default_ipopt_options(max_iter: int = 3000, tol: float = 1e-8, print_level: int = 0) -> dict:
-    """casadi.nlpsol options: IPOPT's under "ipopt"."""
+    """casadi.nlpsol options; IPOPT's own under "ipopt"."""
     return {
-        "ipopt": {
-            "max_iter": max_iter,
-            "tol": tol,
-            "print_level": print_level,
-            "mu_strategy": "adaptive",
-            "sb": "yes",
-        },
+        "ipopt": {"max_iter": max_iter, "tol": tol, "print_level": print_level, "mu_strategy": "adaptive", "sb": "yes"},
         "print_time": False,
     }
 
@@ -333,6 +398,7 @@ def solve_ipopt(
     max_iter: int = 3000,
     tol: float = 1e-8,
     print_level: int = 0,
+    window_band: Optional[int] = WINDOW_BAND,
     ipopt_options: Optional[dict] = None,
 ) -> IpoptResult:
     """Time-optimal trajectory through the waypoints W (N+1, n) under ``limits``, by IPOPT.
@@ -340,10 +406,11 @@ def solve_ipopt(
     warm_start: first solve the peak-only problem (paper eq. 16) on M'_i =
     :func:`warm_start_intervals` intervals per segment from :func:`initial_guess`,
     then start the full problem from its durations and its accelerations repeated
-    M_i / M'_i times (the same motion). Without it (or if the warm start fails) the
+    M_i / M'_i times (the same motion). Without it, or if the warm start fails, the
     full problem starts from :func:`initial_guess`.
-    ipopt_options: extra IPOPT options (name -> value), overriding the defaults of
-    :func:`default_ipopt_options` in both solves.
+    window_band: half-width in cells of the window bands (module docstring); None:
+    every window sums over all cells. ipopt_options: IPOPT options (name -> value)
+    overriding :func:`default_ipopt_options` in every solve.
     """
     start = time.perf_counter()
     W = np.asarray(W, dtype=float)
@@ -357,26 +424,33 @@ def solve_ipopt(
     durations, u = initial_guess(W, Ms, limits)
     if warm_start:
         Mw = warm_start_intervals(Ms)
-        coarse = _NLP(robot, limits.peak_only(), W, Mw, options)
+        coarse = _NLP(robot, limits.peak_only(), W, Mw, options, window_band, None)
         dw, uw, stats = coarse.solve(*initial_guess(W, Mw, limits))
-        warm_iterations = stats["iter_count"]
+        warm_iterations = int(stats["iter_count"])
         if stats["success"]:
             durations, u = dw, np.repeat(uw, np.repeat(Ms // Mw, Mw), axis=0)
         warm_time = time.perf_counter() - start
 
-    nlp = _NLP(robot, limits, W, Ms, options)
-    durations, u, stats = nlp.solve(durations, u)
+    build_time, iterations, rounds = 0.0, 0, 0
+    while True:
+        nlp = _NLP(robot, limits, W, Ms, options, window_band, durations)
+        durations, u, stats = nlp.solve(durations, u)
+        build_time, iterations, rounds = build_time + nlp.build_time, iterations + int(stats["iter_count"]), rounds + 1
+        settled = nlp.bands_hold(durations)
+        if settled or rounds == MAX_BAND_ROUNDS:
+            break
     trajectory = Trajectory.from_motion(robot, W[0], nlp.S @ durations, u, nlp.waypoint_index)
     return IpoptResult(
         T=float(np.sum(durations)),
         durations=durations,
         qdd=u,
         trajectory=trajectory,
-        success=bool(stats["success"]),
-        ipopt_status=str(stats["return_status"]),
-        iterations=int(stats["iter_count"]),
+        success=bool(stats["success"]) and settled,
+        ipopt_status=str(stats["return_status"]) if settled else "Window_Bands_Not_Settled",
+        iterations=iterations,
         wall_time=time.perf_counter() - start,
-        build_time=nlp.build_time,
+        build_time=build_time,
         warm_start_time=warm_time,
-        warm_start_iterations=int(warm_iterations),
+        warm_start_iterations=warm_iterations,
+        rounds=rounds,
     )
