@@ -1,7 +1,6 @@
 """certify(): status per failure kind, exact peak and RMS figures against closed forms and brute force."""
 import dataclasses
 
-import jax
 import numpy as np
 import pytest
 
@@ -17,17 +16,6 @@ W = np.array([
     [-0.4, -1.3, 1.2, -1.0, -1.4, 0.2],
 ])
 DURATIONS = np.array([1.0, 1.5, 1.205])
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return tg.load_robot("ur5")
-
-
-@pytest.fixture(autouse=True)
-def x64_stays_off():
-    yield
-    assert not jax.config.jax_enable_x64
 
 
 def bang_bang(robot, W, durations, per_segment=6):

@@ -9,11 +9,6 @@ K = 4  # intervals per segment: small problems keep compile and solve times shor
 
 
 @pytest.fixture(scope="module")
-def robot():
-    return tg.load_robot("ur5")
-
-
-@pytest.fixture(scope="module")
 def limits(robot):
     return tg.Limits.default(robot, acceleration=10.0)
 

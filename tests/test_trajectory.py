@@ -1,23 +1,11 @@
 """Trajectory: roll-out, exact evaluation, sampling, time scaling, npz round trip."""
 import dataclasses
 
-import jax
 import numpy as np
 import pytest
 
 import totgc_jax as tg
 from totgc_jax.trajectory import Trajectory, inverse_dynamics64
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return tg.load_robot("ur5")
-
-
-@pytest.fixture(autouse=True)
-def x64_stays_off():
-    yield
-    assert not jax.config.jax_enable_x64
 
 
 @pytest.fixture(scope="module")
