@@ -18,16 +18,20 @@ bounds. Every other constraint is divided by its limit (docs "Scaling"):
   (min/max, no smoothing).
 
 Window bands. Summed over all C = 2M cells, every window row depends on every
-cell of its joint, IPOPT's KKT matrix is dense and each factorisation costs
-O(M^3) (minutes per solve at M = 90). With ``window_band=B`` the sum runs over
-the 2B+1 cells around the cell that holds the edge at a reference point (the
-cells before count fully, through F at the band's first boundary; those after
-not at all): that is the same function wherever the edge stays inside its band.
-After each solve the edges are checked against their bands (an edge may not end
-in a band's outermost cell, unless the band reaches 0 or T); where one left, the
-bands are re-centred on the solution and IPOPT restarts from it. The result is
-therefore a KKT point of the exact, all-cell model. ``window_band=None`` sums
-over all cells (one solve, no check).
+cell of its joint and IPOPT's KKT factorisation is dense in the cells (O(M^3)).
+With ``window_band=B`` the sum runs over the 2B+1 cells around the cell that holds
+the edge at a reference point (the cells before count fully, through F at the
+band's first boundary; those after not at all): the same function wherever the
+edge stays inside its band. After each solve the edges are checked against their
+bands (an edge may not end in a band's outermost cell, unless the band reaches 0
+or T); where one left, the bands are re-centred on the solution and IPOPT restarts
+from it and its multipliers. The result is therefore a KKT point of the exact,
+all-cell model. ``window_band=None`` sums over all cells (one solve, no check).
+Measured on a 10-waypoint ur5 path, 10 intervals per segment (M = 90): half the
+time per iteration with B = 16; from the peak-only warm start one round suffices.
+
+Exact Hessian (IPOPT's default) rather than L-BFGS: 3-4x fewer iterations and
+faster overall on the same problems.
 
 The reference is slow by design (exact min/max overlaps, IPOPT on CPU): it
 checks the JAX planner's optimality, it is not a planner.
@@ -56,9 +60,17 @@ MIN_DURATION = 1e-3
 #: the initial guess's segment durations are this times the slowest joint's rest-to-rest time
 SAFETY_FACTOR = 1.5
 #: default half-width of a window band, in cells (see the module docstring)
-WINDOW_BAND = 8
+WINDOW_BAND = 16
 #: most IPOPT solves of the full problem while window bands are re-centred
 MAX_BAND_ROUNDS = 6
+#: IPOPT options of a re-centred round, which starts from the last solution and its multipliers
+RESTART_OPTIONS = {
+    "warm_start_init_point": "yes",
+    "mu_init": 1e-6,
+    "warm_start_bound_push": 1e-9,
+    "warm_start_slack_bound_push": 1e-9,
+    "warm_start_mult_bound_push": 1e-9,
+}
 _KINDS = ("velocity", "torque")
 
 
@@ -375,10 +387,16 @@ class _NLP:
         x = np.asarray(x).ravel()
         return x[: self.N], x[self.N : self.N + self.M * self.n].reshape(self.M, self.n)
 
-    def solve(self, durations, u):
-        """Run IPOPT from (durations, u); returns (durations, u, stats)."""
-        sol = self.solver(x0=self.pack(durations, u), lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
-        return (*self.unpack(sol["x"]), self.solver.stats())
+    def solve(self, durations, u, previous=None):
+        """Run IPOPT from (durations, u), or from ``previous``, the solution of an NLP with the same layout.
+
+        Returns durations, u, IPOPT's stats and the solution (x and multipliers).
+        """
+        start = {"x0": self.pack(durations, u)}
+        if previous is not None:
+            start = {"x0": previous["x"], "lam_x0": previous["lam_x"], "lam_g0": previous["lam_g"]}
+        sol = self.solver(**start, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
+        return (*self.unpack(sol["x"]), self.solver.stats(), sol)
 
 
 def default_ipopt_options(max_iter: int = 3000, tol: float = 1e-8, print_level: int = 0) -> dict:
@@ -419,25 +437,26 @@ def solve_ipopt(
     Ms = segment_intervals(intervals_per_segment, W.shape[0] - 1)
     options = default_ipopt_options(max_iter, tol, print_level)
     options["ipopt"].update(ipopt_options or {})
+    restart_options = {**options, "ipopt": {**options["ipopt"], **RESTART_OPTIONS}}
 
     warm_time, warm_iterations = 0.0, 0
     durations, u = initial_guess(W, Ms, limits)
     if warm_start:
         Mw = warm_start_intervals(Ms)
         coarse = _NLP(robot, limits.peak_only(), W, Mw, options, window_band, None)
-        dw, uw, stats = coarse.solve(*initial_guess(W, Mw, limits))
+        dw, uw, stats, _ = coarse.solve(*initial_guess(W, Mw, limits))
         warm_iterations = int(stats["iter_count"])
         if stats["success"]:
             durations, u = dw, np.repeat(uw, np.repeat(Ms // Mw, Mw), axis=0)
         warm_time = time.perf_counter() - start
 
-    build_time, iterations, rounds = 0.0, 0, 0
-    while True:
-        nlp = _NLP(robot, limits, W, Ms, options, window_band, durations)
-        durations, u, stats = nlp.solve(durations, u)
-        build_time, iterations, rounds = build_time + nlp.build_time, iterations + int(stats["iter_count"]), rounds + 1
+    build_time, iterations, previous = 0.0, 0, None
+    for rounds in range(1, MAX_BAND_ROUNDS + 1):  # re-centre the window bands until every edge stays inside
+        nlp = _NLP(robot, limits, W, Ms, options if previous is None else restart_options, window_band, durations)
+        durations, u, stats, previous = nlp.solve(durations, u, previous)
+        build_time, iterations = build_time + nlp.build_time, iterations + int(stats["iter_count"])
         settled = nlp.bands_hold(durations)
-        if settled or rounds == MAX_BAND_ROUNDS:
+        if settled:
             break
     trajectory = Trajectory.from_motion(robot, W[0], nlp.S @ durations, u, nlp.waypoint_index)
     return IpoptResult(
