@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Optional, Sequence, Union
+from typing import NamedTuple, Optional, Sequence, Union
 
 import numpy as np
 import jax
@@ -124,9 +124,22 @@ def infeasibility(robot: Robot, limits: Limits, W) -> str:
     return ""
 
 
+class Solution(NamedTuple):
+    """Raw solver output for a batch (leading axis B on every field)."""
+
+    x: jax.Array  # (B, size) decision vectors of the full problem (nlp.Layout)
+    d0: jax.Array  # (B, N) initial durations that scale x's log durations (s)
+    multipliers: jax.Array  # (B, m) ALM multipliers of nlp.constraint_values at x
+    temperature: jax.Array  # (B,) smoothing temperature of the last outer iteration
+    converged: jax.Array  # (B,) bool
+    violation: jax.Array  # (B,) max scaled constraint violation
+    outer_iterations: jax.Array
+    inner_iterations: jax.Array
+
+
 @functools.partial(jax.jit, static_argnames=("grid", "opts", "warm_start"))
-def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start: bool):
-    """Batched solve: W (B, N+1, n) -> decision vectors (B, size) and solver diagnostics."""
+def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start: bool) -> Solution:
+    """Batched solve of the full problem (peak-only warm start): W (B, N+1, n) -> Solution."""
 
     def run(layout, lim, Wp, d0, x0):
         f = lambda x: nlp.objective(layout, x, Wp, d0, lim)
@@ -146,7 +159,8 @@ def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start:
         else:
             x0 = jnp.zeros(full.size, Wp.dtype)
         r = run(full, limits, Wp, d0, x0)
-        return r.x, d0, r.converged, r.violation, r.outer_iterations, r.inner_iterations
+        return Solution(r.x, d0, r.multipliers, r.temperature, r.converged, r.violation,
+                        r.outer_iterations, r.inner_iterations)
 
     return jax.vmap(one)(W)
 
@@ -211,8 +225,9 @@ def plan(
     results: list = [PathResult(np.nan, INFEASIBLE, None, None, reason=r) for r in reasons]
     if todo:
         with jax.enable_x64(dtype == jnp.float64):
-            xs, d0s, conv, viol, outer, inner = jax.device_get(
+            sol = jax.device_get(
                 _solve_batch(robot, limits, jnp.asarray(Wb[todo], dtype), grid, options, warm_start))
+            xs, d0s, conv, outer, inner = sol.x, sol.d0, sol.converged, sol.outer_iterations, sol.inner_iterations
         for j, i in enumerate(todo):
             traj = _trajectory64(robot, limits, grid, xs[j], Wb[i], d0s[j])
             traj, cert, scale = _certify_or_repair(robot, limits, Wb[i], traj)

@@ -43,6 +43,7 @@ class ALMResult(NamedTuple):
     converged: jax.Array  # bool
     outer_iterations: jax.Array
     inner_iterations: jax.Array  # total
+    temperature: jax.Array  # smoothing temperature of the last outer iteration
 
 
 def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALMOptions()) -> ALMResult:
@@ -50,9 +51,12 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
     dt = x0.dtype
     m = jax.eval_shape(constraints, x0, jnp.asarray(opts.temperature0, dt)).shape[0]
 
+    def temperature(k):
+        return jnp.maximum(opts.temperature0 * opts.temperature_decay ** k.astype(dt), opts.temperature_min).astype(dt)
+
     def outer(carry):
         x, lam, rho, viol_prev, f_prev, done, k, n_inner, _ = carry
-        temp = jnp.maximum(opts.temperature0 * opts.temperature_decay ** k.astype(dt), opts.temperature_min).astype(dt)
+        temp = temperature(k)
 
         def lagrangian(z):
             g = constraints(z, temp)
@@ -79,4 +83,4 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
     init = (x0, jnp.zeros(m, dt), jnp.asarray(opts.rho0, dt), jnp.asarray(jnp.inf, dt),
             objective(x0), jnp.asarray(False), jnp.asarray(0), jnp.asarray(0), jnp.asarray(jnp.inf, dt))
     x, lam, rho, _, f, done, k, n_inner, viol = jax.lax.while_loop(keep_going, outer, init)
-    return ALMResult(x, lam, f, viol, done, k, n_inner)
+    return ALMResult(x, lam, f, viol, done, k, n_inner, temperature(jnp.maximum(k - 1, 0)))
