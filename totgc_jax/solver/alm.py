@@ -15,7 +15,7 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .inner import lbfgs_minimize
+from .inner import Memory, lbfgs_minimize
 
 
 class ALMOptions(NamedTuple):
@@ -33,6 +33,7 @@ class ALMOptions(NamedTuple):
     temperature0: float = 0.3
     temperature_decay: float = 0.5
     temperature_min: float = 1e-3
+    keep_memory: bool = True  # carry the L-BFGS curvature pairs from one outer iteration to the next
 
 
 class ALMResult(NamedTuple):
@@ -55,7 +56,7 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
         return jnp.maximum(opts.temperature0 * opts.temperature_decay ** k.astype(dt), opts.temperature_min).astype(dt)
 
     def outer(carry):
-        x, lam, rho, viol_prev, f_prev, done, k, n_inner, _ = carry
+        x, lam, rho, viol_prev, f_prev, done, k, n_inner, _, mem = carry
         temp = temperature(k)
 
         def lagrangian(z):
@@ -63,7 +64,8 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
             value = objective(z) + jnp.sum(jnp.maximum(0.0, lam + rho * g) ** 2 - lam**2) / (2.0 * rho)
             return value, g
 
-        inner = lbfgs_minimize(lagrangian, x, jnp.where(done, 1, opts.inner_iterations), opts.gtol)
+        inner = lbfgs_minimize(lagrangian, x, jnp.where(done, 1, opts.inner_iterations), opts.gtol,
+                               mem if opts.keep_memory else empty)
         x_new, g, its = inner.x, inner.aux, inner.evaluations
         viol = jnp.max(jnp.maximum(g, 0.0))
         comp = jnp.max(jnp.abs(jnp.maximum(g, -lam / rho)))
@@ -73,14 +75,15 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
         f = objective(x_new)
         at_min_temp = temp <= opts.temperature_min * 1.0001
         now_done = at_min_temp & (viol <= opts.feasibility_tol) & (jnp.abs(f - f_prev) <= opts.objective_rtol * jnp.abs(f))
-        new = (x_new, lam_new, rho_new, comp, f, now_done, k + 1, n_inner + its, viol)
+        new = (x_new, lam_new, rho_new, comp, f, now_done, k + 1, n_inner + its, viol, inner.memory)
         # under vmap a finished member keeps its state while the others go on
         return jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), carry, new)
 
     def keep_going(carry):
         return ~carry[5] & (carry[6] < opts.outer_iterations)
 
+    empty = Memory.empty(x0.shape[0], dt)
     init = (x0, jnp.zeros(m, dt), jnp.asarray(opts.rho0, dt), jnp.asarray(jnp.inf, dt),
-            objective(x0), jnp.asarray(False), jnp.asarray(0), jnp.asarray(0), jnp.asarray(jnp.inf, dt))
-    x, lam, rho, _, f, done, k, n_inner, viol = jax.lax.while_loop(keep_going, outer, init)
+            objective(x0), jnp.asarray(False), jnp.asarray(0), jnp.asarray(0), jnp.asarray(jnp.inf, dt), empty)
+    x, lam, rho, _, f, done, k, n_inner, viol, _ = jax.lax.while_loop(keep_going, outer, init)
     return ALMResult(x, lam, f, viol, done, k, n_inner, temperature(jnp.maximum(k - 1, 0)))
