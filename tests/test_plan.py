@@ -46,10 +46,13 @@ def test_solution_is_tight(batch, robot, limits, paths):
 
 def test_batch_equals_single(batch, single):
     """Same optimum to the solver's convergence tolerance (XLA batches the kernels differently,
-    so the iterates drift apart at round-off level and meet again at the optimum)."""
+    so the iterates drift apart at round-off level and meet again at the optimum). The motion
+    of a joint that no active limit pins down is not unique, so T and the binding figure are
+    compared, not every joint's trajectory."""
     assert single.certified
     assert abs(single.T - batch[0].T) <= 1e-7 * single.T
-    np.testing.assert_allclose(single.trajectory.q, batch[0].trajectory.q, atol=1e-5)
+    assert single.certificate.worst == batch[0].certificate.worst
+    assert abs(single.certificate.worst_ratio - batch[0].certificate.worst_ratio) <= 1e-5
 
 
 def test_rms_limits_cost_time(batch, robot, limits, paths):
@@ -128,3 +131,37 @@ def test_optimal_time_matches_ipopt(batch, robot, limits, paths):
         ref = solve_ipopt(robot, limits, W, K)
         assert ref.success
         assert abs(p.T - ref.T) <= 0.005 * ref.T, (p.T, ref.T)
+
+
+def test_chunks_equal_one_call(robot, limits, paths, batch):
+    """Chunks of one path (padded batch shape 1) give the batch's results, in order."""
+    chunked = tg.plan(robot, limits, paths, K, chunk_size=1)
+    assert chunked.status == batch.status
+    np.testing.assert_allclose(chunked.T, batch.T, rtol=1e-7)
+    seen = [idx.tolist() for idx, _ in tg.plan_chunks(robot, limits, paths, K, chunk_size=1)]
+    assert seen == [[0], [1]]
+
+
+SHARDED = """
+import json, sys, numpy as np, jax, totgc_jax as tg
+assert len(jax.local_devices()) == 4
+robot = tg.load_robot("ur5")
+limits = tg.Limits.default(robot, acceleration=10.0)
+res = tg.plan(robot, limits, np.array(json.loads(sys.argv[1])), {K})
+print(json.dumps({{"T": res.T.tolist(), "status": res.status}}))
+"""
+
+
+def test_sharded_over_devices_equals_one_device(paths, batch):
+    """The batch axis sharded over 4 (forced host) devices: same results as one device."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-c", SHARDED.format(K=K), json.dumps(paths.tolist())],
+                         capture_output=True, text=True, env=env, check=True)
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["status"] == batch.status
+    np.testing.assert_allclose(res["T"], batch.T, rtol=1e-7)

@@ -3,8 +3,8 @@ from .robot import Robot, load_robot
 from .limits import Limits, LimitsError
 from .trajectory import Trajectory
 from .certify import Certificate, certify
-from .planner import PathResult, PlanResult, plan
+from .planner import PathResult, PlanResult, plan, plan_chunks
 
 __all__ = ["Robot", "load_robot", "Limits", "LimitsError", "Trajectory", "Certificate", "certify",
-           "PathResult", "PlanResult", "plan"]
+           "PathResult", "PlanResult", "plan", "plan_chunks"]
 __version__ = "0.1.0"

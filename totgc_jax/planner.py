@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import NamedTuple, Optional, Sequence, Union
+from typing import Iterator, NamedTuple, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import jax
@@ -198,6 +198,85 @@ def _certify_or_repair(robot, limits, W, traj: Trajectory):
     return best[0], best[1], hi
 
 
+def _solve_padded(robot, limits, W, grid, options, warm_start, dtype, size: int) -> Solution:
+    """Solve paths W (b, N+1, n), b <= size, as one call of fixed batch ``size``.
+
+    The batch is padded with copies of its first path (one compile per size) and,
+    with several local devices, sharded over them along the path axis.
+    """
+    b = W.shape[0]
+    devices = jax.local_devices()
+    size = -(-size // len(devices)) * len(devices)  # a multiple of the device count
+    Wp = np.concatenate([W, np.repeat(W[:1], size - b, axis=0)]) if size > b else W
+    with jax.enable_x64(dtype == jnp.float64):
+        Wj = jnp.asarray(Wp, dtype)
+        if len(devices) > 1:
+            mesh = jax.sharding.Mesh(np.array(devices), ("paths",))
+            Wj = jax.device_put(Wj, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("paths")))
+        sol = jax.device_get(_solve_batch(robot, limits, Wj, grid, options, warm_start))
+    return jax.tree_util.tree_map(lambda a: a[:b], sol)
+
+
+def _path_result(robot, limits, grid, sol: Solution, j: int, W) -> PathResult:
+    """Rebuild path j of a solution in float64, certify it (repair if cheap) and name its status."""
+    traj = _trajectory64(robot, limits, grid, sol.x[j], W, sol.d0[j])
+    traj, cert, scale = _certify_or_repair(robot, limits, W, traj)
+    converged = bool(sol.converged[j])
+    status = CERTIFIED if cert.certified else (NOT_CONVERGED if not converged else cert.status)
+    reason = "" if cert.certified else f"{cert.worst} at {cert.worst_ratio:.4f} x its limit"
+    return PathResult(traj.T, status, traj, cert, reason, converged, scale,
+                      int(sol.outer_iterations[j]), int(sol.inner_iterations[j]))
+
+
+def plan_chunks(
+    robot: Robot,
+    limits: Limits,
+    W,
+    intervals_per_segment: Union[int, Sequence[int]] = 10,
+    *,
+    chunk_size: int = 64,
+    warm_start: bool = True,
+    dtype=jnp.float64,
+    options: alm.ALMOptions = alm.ALMOptions(),
+    progress: bool = False,
+) -> Iterator[Tuple[np.ndarray, PlanResult]]:
+    """Plan a batch W (B, N+1, n) in chunks of ``chunk_size`` paths; yields (indices, PlanResult) per chunk.
+
+    Every chunk is solved with the same batch shape (the last one padded), so the
+    solve compiles once; memory stays bounded by one chunk whatever B is (W may be
+    a memory-mapped array). ``progress`` shows a tqdm bar over the paths.
+    """
+    limits.validate(robot)
+    if np.ndim(W) != 3:
+        raise ValueError(f"a batch of paths must have shape (B, N+1, n), got {np.shape(W)}")
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+    B = W.shape[0]
+    size = min(chunk_size, B)
+    grid = Grid.make(intervals_per_segment, W.shape[1] - 1)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=B, unit="path", desc="planning")
+    try:
+        for first in range(0, B, size):
+            Wc = _validate_waypoints(robot, np.asarray(W[first:first + size]))
+            reasons = [infeasibility(robot, limits, Wp) for Wp in Wc]
+            results = [PathResult(np.nan, INFEASIBLE, None, None, reason=r) for r in reasons]
+            todo = [i for i, r in enumerate(reasons) if not r]
+            if todo:
+                sol = _solve_padded(robot, limits, Wc[todo], grid, options, warm_start, dtype, size)
+                for j, i in enumerate(todo):
+                    results[i] = _path_result(robot, limits, grid, sol, j, Wc[i])
+            if bar is not None:
+                bar.update(len(Wc))
+            yield np.arange(first, first + len(Wc)), PlanResult(tuple(results))
+    finally:
+        if bar is not None:
+            bar.close()
+
+
 def plan(
     robot: Robot,
     limits: Limits,
@@ -207,32 +286,26 @@ def plan(
     warm_start: bool = True,
     dtype=jnp.float64,
     options: alm.ALMOptions = alm.ALMOptions(),
+    chunk_size: Optional[int] = None,
+    progress: bool = False,
 ) -> Union[PathResult, PlanResult]:
     """Time-optimal trajectory through waypoints W under every limit of ``limits``.
 
     W: (N+1, n) one path -> PathResult; (B, N+1, n) a batch -> PlanResult.
     dtype: float64 (default) or float32 for the solve; the result is always
-    rebuilt and certified in float64. Raises ValueError on malformed input;
-    limits no trajectory can meet give status "infeasible" with the reason.
+    rebuilt and certified in float64. chunk_size: solve a batch in chunks of this
+    many paths (one compile; see :func:`plan_chunks`), default all at once; with
+    several local devices each chunk is sharded over them. Raises ValueError on
+    malformed input; limits no trajectory can meet give status "infeasible" with
+    the reason.
     """
     limits.validate(robot)
     W = _validate_waypoints(robot, W)
     single = W.ndim == 2
     Wb = W[None] if single else W
-    grid = Grid.make(intervals_per_segment, Wb.shape[1] - 1)
-    reasons = [infeasibility(robot, limits, Wp) for Wp in Wb]
-    todo = [i for i, r in enumerate(reasons) if not r]
-    results: list = [PathResult(np.nan, INFEASIBLE, None, None, reason=r) for r in reasons]
-    if todo:
-        with jax.enable_x64(dtype == jnp.float64):
-            sol = jax.device_get(
-                _solve_batch(robot, limits, jnp.asarray(Wb[todo], dtype), grid, options, warm_start))
-            xs, d0s, conv, outer, inner = sol.x, sol.d0, sol.converged, sol.outer_iterations, sol.inner_iterations
-        for j, i in enumerate(todo):
-            traj = _trajectory64(robot, limits, grid, xs[j], Wb[i], d0s[j])
-            traj, cert, scale = _certify_or_repair(robot, limits, Wb[i], traj)
-            status = CERTIFIED if cert.certified else (NOT_CONVERGED if not conv[j] else cert.status)
-            reason = "" if cert.certified else f"{cert.worst} at {cert.worst_ratio:.4f} x its limit"
-            results[i] = PathResult(traj.T, status, traj, cert, reason, bool(conv[j]), scale,
-                                    int(outer[j]), int(inner[j]))
+    size = Wb.shape[0] if chunk_size is None else chunk_size
+    results = []
+    for _, chunk in plan_chunks(robot, limits, Wb, intervals_per_segment, chunk_size=size, warm_start=warm_start,
+                                dtype=dtype, options=options, progress=progress):
+        results.extend(chunk.paths)
     return results[0] if single else PlanResult(tuple(results))
