@@ -48,10 +48,9 @@ def test_batch_equals_single(batch, single):
     """Same optimum to the solver's convergence tolerance (XLA batches the kernels differently,
     so the iterates drift apart at round-off level and meet again at the optimum). The motion
     of a joint that no active limit pins down is not unique, so T and the binding figure are
-    compared, not every joint's trajectory."""
+    compared (several limits are active at once), not every joint's trajectory."""
     assert single.certified
     assert abs(single.T - batch[0].T) <= 1e-7 * single.T
-    assert single.certificate.worst == batch[0].certificate.worst
     assert abs(single.certificate.worst_ratio - batch[0].certificate.worst_ratio) <= 1e-5
 
 

@@ -102,11 +102,11 @@ def test_active_torque_window(robot):
 def test_window_band_check():
     b = np.linspace(0.0, 2.0, 41)  # 40 cells of 0.05 s
     starts = _band_starts(b, 0.5, 5)
-    assert starts.shape == (80,) and starts.min() == 0 and starts.max() == 35
+    assert starts.shape == (320,) and starts.min() == 0 and starts.max() == 35  # 2 edges per node
     assert _bands_hold(b, 0.5, starts, 5)
     assert _bands_hold(b * 1.04, 0.5, starts, 5)  # edges moved by < 1 cell
     assert not _bands_hold(b * 1.3, 0.5, starts, 5)  # edges left their bands
-    assert _bands_hold(b * 1.3, 0.5, np.zeros(80, int), 40)  # all cells always hold
+    assert _bands_hold(b * 1.3, 0.5, np.zeros(320, int), 40)  # all cells always hold
 
 
 def test_window_bands_match_all_cells(robot):

@@ -12,10 +12,11 @@ bounds. Every other constraint is divided by its limit (docs "Scaling"):
 - position at the 7 interior nodes of every interval (knots: variable bounds);
 - torque at all 9 nodes of every interval, with that interval's acceleration;
 - RMS over the whole motion: ``F(T) / T <= rms^2``;
-- RMS windows ``[b_c, b_c + w]`` and ``[b_c - w, b_c]`` for every cell boundary b_c,
-  with the exact piecewise-linear F at the free edge s and rest padding:
-  ``F(s) = x_rest0^2 min(s, 0) + sum_c rho_c clip(s - b_c, 0, L_c) + x_restN^2 max(s - T, 0)``
-  (min/max, no smoothing).
+- RMS windows ``[t, t + w]`` and ``[t - w, t]`` for every node t (4 per cell),
+  with F at the free edge s integrating each cell's 5-node interpolant of x^2 over its exact
+  overlap and rest padding:
+  ``F(s) = x_rest0^2 min(s, 0) + sum_c L_c sum_k f_ck w_k(clip((s - b_c) / L_c, 0, 1)) + x_restN^2 max(s - T, 0)``
+  (min/max, no smoothing; w_k: problem.constraints.PARTIAL_CELL).
 
 Window bands. Summed over all C = 2M cells, every window row depends on every
 cell of its joint and IPOPT's KKT factorisation is dense in the cells (O(M^3)).
@@ -49,6 +50,7 @@ import numpy as np
 from ..limits import WHOLE, Limits
 from ..robot.model import Robot
 from ..trajectory import Trajectory
+from ..problem.constraints import PARTIAL_CELL
 from .casadi_dynamics import inverse_dynamics_function
 
 #: nodes per interval, at fractions 0, 1/8, ..., 1 of its length (two 5-point Boole cells)
@@ -182,9 +184,15 @@ def _interval_function(robot: Robot) -> ca.Function:
 # ---------------------------------------------------------------- window bands (numeric)
 
 
+def _node_times(b):
+    """Times (4C+1,) of the nodes (4 node spacings per cell) from the cell boundaries b (C+1,)."""
+    return np.append((b[:-1, None] + np.arange(4) / 4.0 * np.diff(b)[:, None]).ravel(), b[-1])
+
+
 def _window_edges(b: np.ndarray, w: float) -> np.ndarray:
-    """Free edges (2C,) of the windows [b_c, b_c + w] (c < C), then [b_c - w, b_c] (c > 0)."""
-    return np.concatenate([b[:-1] + w, b[1:] - w])
+    """Free edges (8C,) of the windows [t, t + w] (t a node before T), then [t - w, t] (t a node after 0)."""
+    t = _node_times(b)
+    return np.concatenate([t[:-1] + w, t[1:] - w])
 
 
 def _edge_cells(b: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -251,29 +259,52 @@ def _cumulative(con, F, integrals):
     con.add(F[:, 1:] - F[:, :-1] - integrals, 0.0, 0.0)
 
 
-def _window_mean_squares(F, b, L, rest0, restN, w, starts, width):
-    """Mean square of x over the windows of :func:`_window_edges`, (n, 2C).
+def _cell_nodes(X, C: int) -> list:
+    """x at the 5 nodes of every cell: 5 matrices (n, C) from the interval nodes X (n, 9 M)."""
+    cells = np.arange(C)
+    return [X[:, ((cells // 2) * NODES + 4 * (cells % 2) + k).tolist()] for k in range(5)]
 
-    F: cumulative integral at the cell boundaries (n, C+1); b: the boundaries (1, C+1),
+
+def _window_mean_squares(F, f_cells, b, L, rest0, restN, w, starts, width):
+    """Mean square of x over the windows of :func:`_window_edges`, (n, 8C).
+
+    F: cumulative integral at the cell boundaries (n, C+1); f_cells: x^2 at the 5 nodes
+    of every cell (5 matrices (n, C), the unit of F per s); b: the boundaries (1, C+1),
     b_C = T; L: cell lengths (1, C); rest0, restN: x^2 at rest before 0 and after T
-    (n, 1); starts (2C,), width: each free edge's band of cells (all cells: starts 0,
-    width C). The windows [-w, 0] and [T, T + w] lie wholly at rest: constants, left out.
+    (n, 1); starts (8C,), width: each free edge's band of cells (all cells: starts 0,
+    width C). The integral up to a time inside a cell integrates the cell's 5-node
+    interpolant of x^2 over the exact overlap (as the JAX model at temperature 0).
+    The windows [-w, 0] and [T, T + w] lie wholly at rest: constants, left out.
     """
     n, C = F.shape[0], F.shape[1] - 1
     T = b[:, C]
-    rho = (F[:, 1:] - F[:, :-1]) / ca.repmat(L, n, 1)  # density of each cell
-    s = ca.horzcat(b[:, :-1] + w, b[:, 1:] - w)  # (1, 2C) free edges
+
+    def partial(cell, theta):  # integral over the fraction theta (1, K) of the cells ``cell``: (n, K)
+        out = 0.0
+        for k in range(5):
+            weight = 0.0  # Horner: integral over [0, theta] of the k-th node's basis polynomial
+            for p in range(5, 0, -1):
+                weight = (weight + PARTIAL_CELL[k, p]) * theta
+            out = out + f_cells[k][:, cell] * ca.repmat(L[:, cell] * weight, n, 1)
+        return out
+
+    # node times (1, 4C+1) and the exact cumulative integral at them (n, 4C+1)
+    cells = np.repeat(np.arange(C), 4).tolist()
+    frac = ca.DM(np.tile(np.arange(4) / 4.0, C)).T
+    t_nodes = ca.horzcat(b[:, cells] + frac * L[:, cells], T)
+    F_nodes = ca.horzcat(F[:, cells] + partial(cells, frac), F[:, C])
+    K = 4 * C
+    s = ca.horzcat(t_nodes[:, :-1] + w, t_nodes[:, 1:] - w)  # (1, 2K) free edges
     F_s = F[:, starts.tolist()] + ca.mtimes(rest0, ca.fmin(s, 0)) + ca.mtimes(restN, ca.fmax(s - T, 0))
     for j in range(width):
         cell = (starts + j).tolist()
-        overlap = ca.fmin(ca.fmax(s - b[:, cell], 0), L[:, cell])
-        F_s = F_s + rho[:, cell] * ca.repmat(overlap, n, 1)
-    forward = F_s[:, :C] - F[:, :-1]
-    backward = F[:, 1:] - F_s[:, C:]
+        F_s = F_s + partial(cell, ca.fmin(ca.fmax(s - b[:, cell], 0), L[:, cell]) / L[:, cell])
+    forward = F_s[:, :K] - F_nodes[:, :-1]
+    backward = F_nodes[:, 1:] - F_s[:, K:]
     return ca.horzcat(forward, backward) / w
 
 
-def _rms(con, F, b, L, rest0, restN, scale, rms: dict, bands: dict):
+def _rms(con, F, f_cells, b, L, rest0, restN, scale, rms: dict, bands: dict):
     """RMS limits of one quantity, as mean square / rms^2 <= 1; ``scale`` (n,): the unit of F, x^2 s."""
     T = b[:, -1]
     for key, limit in rms.items():
@@ -281,7 +312,7 @@ def _rms(con, F, b, L, rest0, restN, scale, rms: dict, bands: dict):
         if key == WHOLE:
             con.add(F[:, -1] / T * factor, -np.inf, 1.0)
         else:
-            ms = _window_mean_squares(F, b, L, rest0, restN, float(key), *bands[float(key)])
+            ms = _window_mean_squares(F, f_cells, b, L, rest0, restN, float(key), *bands[float(key)])
             con.add(ms * ca.repmat(factor, 1, ms.shape[1]), -np.inf, 1.0)
 
 
@@ -315,7 +346,7 @@ class _NLP:
         h = ca.mtimes(ca.DM(self.S), Dt).T  # (1, M)
         L = ca.reshape(ca.repmat(0.5 * h, 2, 1), 1, self.C)  # cell lengths, in time order
         b = ca.horzcat(ca.MX(1, 1), ca.cumsum(L, 1))  # cell boundaries (1, C+1)
-        q_nodes, _, tau_nodes, *integrals = self.interval(Q[:, :-1], V[:, :-1], U, h)
+        q_nodes, qd_nodes, tau_nodes, *integrals = self.interval(Q[:, :-1], V[:, :-1], U, h)
 
         con = _Constraints()
         _dynamics(con, Q, V, U, h)
@@ -324,14 +355,15 @@ class _NLP:
         G0, GN = (_gravity64(robot, W[i]) ** 2 for i in (0, -1))
         rest = {"velocity": (np.zeros(n), np.zeros(n)), "torque": (G0, GN)}
         self.scale = {}  # unit of F per quantity: peak^2
-        for kind, I in zip(_KINDS, integrals):
+        for kind, I, X in zip(_KINDS, integrals, (qd_nodes, tau_nodes)):
             rms = getattr(limits, f"{kind}_rms")
             if rms:
                 scale = self.scale[kind] = np.asarray(getattr(limits, f"{kind}_peak"), dtype=float) ** 2
                 F = self.blocks[f"F_{kind}"] = ca.MX.sym(f"F_{kind}", n, self.C + 1)
                 _cumulative(con, F, I / ca.repmat(ca.DM(scale), 1, self.C))
                 r0, rN = (ca.DM(r / scale) for r in rest[kind])
-                _rms(con, F, b, L, r0, rN, scale, rms, self.bands)
+                f_cells = _cell_nodes(X**2 / ca.repmat(ca.DM(scale), 1, X.shape[1]), self.C)
+                _rms(con, F, f_cells, b, L, r0, rN, scale, rms, self.bands)
         g, self.lbg, self.ubg = con.vectors()
 
         self.lbx, self.ubx = self._variable_bounds(limits)

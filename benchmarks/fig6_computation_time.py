@@ -1,0 +1,163 @@
+"""The paper's Fig. 6: computation time against the number of waypoints and intervals per segment.
+
+    python benchmarks/fig6_computation_time.py run --waypoints 2 4 6 8 10 --intervals 5 10 15 \
+        --paths 20 --single 5 --ipopt-paths 3
+    python benchmarks/fig6_computation_time.py report
+
+ur5, limit set A of benchmarks/planner_vs_ipopt.py, random paths (seeded per cell). Per cell:
+(a) TOTG-C JAX one path per call (median over ``--single`` paths), (b) the ``--paths`` paths in
+one batched call (wall time / paths), (c) CasADi + IPOPT on ``--ipopt-paths`` of them; compile
+times apart (ahead of time). Each cell is written to benchmarks/results/raw/fig6_<w>x<k>.json as
+soon as it is done (a run can be resumed or split), ``report`` merges them into
+benchmarks/results/fig6.{md,json,png}.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from planner_vs_ipopt import limit_set, machine, random_paths, versions  # noqa: E402
+
+RESULTS = Path(__file__).parent / "results"
+
+
+def run_cell(robot, limits, w: int, k: int, paths: int, single: int, n_ipopt: int, seed: int) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    import totgc_jax as tg
+    from totgc_jax import planner
+    from totgc_jax.baselines.ipopt import solve_ipopt
+    from totgc_jax.problem.grid import Grid
+    from totgc_jax.solver.alm import ALMOptions
+
+    P = random_paths(robot, limits, "A", paths, w, seed + 1000 * w + k)
+    grid = Grid.make(k, w - 1)
+    compile_s = {}
+    with jax.enable_x64(True):
+        for B in (paths, 1):
+            t0 = time.perf_counter()
+            planner._solve_batch.lower(robot, limits, jnp.asarray(P[:B]), grid, ALMOptions(), True).compile()
+            compile_s[B] = time.perf_counter() - t0
+    tg.plan(robot, limits, P[0], k)  # cache load + certifier compile, not timed
+    single_s = []
+    for i in range(min(single, paths)):
+        t0 = time.perf_counter()
+        tg.plan(robot, limits, P[i], k)
+        single_s.append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    res = tg.plan(robot, limits, P, k)
+    batch_s = time.perf_counter() - t0
+    ipopt = []
+    for i in range(min(n_ipopt, paths)):
+        r = solve_ipopt(robot, limits, P[i], k)
+        ipopt.append(dict(T=r.T, success=bool(r.success), wall_s=r.wall_time))
+    gaps = [(res[i].T - r["T"]) / r["T"] for i, r in enumerate(ipopt) if r["success"] and res[i].certified]
+    return dict(waypoints=w, intervals=k, paths=paths, compile_batch_s=compile_s[paths], compile_single_s=compile_s[1],
+                single_s=single_s, batch_wall_s=batch_s, batch_per_path_s=batch_s / paths,
+                certified=res.status.count("certified"), statuses=res.status, T=res.T.tolist(),
+                ipopt=ipopt, gaps=gaps, machine=machine())
+
+
+def report():
+    cells = [json.loads(f.read_text()) for f in sorted((RESULTS / "raw").glob("fig6_*.json"))]
+    cells.sort(key=lambda c: (c["intervals"], c["waypoints"]))
+    med = lambda xs: float(np.median(xs)) if len(xs) else None
+    fmt = lambda x, f=".3g": "n/a" if x is None else format(x, f)
+    rows = []
+    for c in cells:
+        ip = [r["wall_s"] for r in c["ipopt"]]
+        rows.append(dict(waypoints=c["waypoints"], intervals=c["intervals"], paths=c["paths"],
+                         single_median_s=med(c["single_s"]), single_n=len(c["single_s"]),
+                         batch_per_path_s=c["batch_per_path_s"], ipopt_median_s=med(ip), ipopt_n=len(ip),
+                         certified=f"{c['certified']}/{c['paths']}",
+                         gap_mean=float(np.mean(c["gaps"])) if c["gaps"] else None,
+                         gap_max_abs=float(np.max(np.abs(c["gaps"]))) if c["gaps"] else None,
+                         compile_batch_s=c["compile_batch_s"], compile_single_s=c["compile_single_s"]))
+    out = dict(command="python benchmarks/fig6_computation_time.py run ... && ... report",
+               date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+               versions=versions(), machine=cells[0]["machine"] if cells else None, rows=rows)
+    (RESULTS / "fig6.json").write_text(json.dumps(out, indent=1))
+    md = ["# Fig. 6: computation time per path against waypoints and intervals per segment (ur5, limit set A)", "",
+          "- command: `python benchmarks/fig6_computation_time.py run --waypoints ... --intervals ... "
+          "--paths P --single S --ipopt-paths I` then `... report`",
+          f"- date: {out['date']}; versions: {out['versions']}",
+          f"- machine: {out['machine']['cores']} cores, {out['machine']['cpu']}" if cells else "- no cells",
+          "- times are seconds per path: JAX single = one path per tg.plan call (median), JAX batched = one call "
+          "on all the cell's paths / paths, IPOPT = one path (median); compile times apart", "",
+          "| waypoints | intervals | paths | JAX single (n) | JAX batched | IPOPT (n) | certified | gap mean / max | "
+          "compile batch / single |",
+          "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        md.append(f"| {r['waypoints']} | {r['intervals']} | {r['paths']} | {fmt(r['single_median_s'])} ({r['single_n']}) | "
+                  f"{fmt(r['batch_per_path_s'])} | {fmt(r['ipopt_median_s'])} ({r['ipopt_n']}) | {r['certified']} | "
+                  f"{fmt(None if r['gap_mean'] is None else 100 * r['gap_mean'])}% / "
+                  f"{fmt(None if r['gap_max_abs'] is None else 100 * r['gap_max_abs'])}% | "
+                  f"{r['compile_batch_s']:.0f} / {r['compile_single_s']:.0f} |")
+    (RESULTS / "fig6.md").write_text("\n".join(md) + "\n")
+    print("\n".join(md))
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for k, color in zip(sorted({r["intervals"] for r in rows}), ["C0", "C1", "C2", "C3"]):
+        sel = [r for r in rows if r["intervals"] == k]
+        x = [r["waypoints"] for r in sel]
+        for key, style, label in (("single_median_s", "o-", "JAX, one path per call"),
+                                  ("batch_per_path_s", "s--", "JAX, batched (per path)"),
+                                  ("ipopt_median_s", "^:", "CasADi + IPOPT")):
+            y = [r[key] if r[key] is not None else np.nan for r in sel]
+            ax.plot(x, y, style, color=color, label=f"{label}, {k} intervals/segment")
+    ax.set_yscale("log")
+    ax.set_xlabel("number of waypoints")
+    ax.set_ylabel("computation time per path (s)")
+    ax.set_title("TOTG-C computation time (ur5, limit set A)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, ncol=1, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(RESULTS / "fig6.png", dpi=120)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("part", choices=["run", "report"])
+    ap.add_argument("--waypoints", type=int, nargs="+", default=[2, 4, 6, 8, 10])
+    ap.add_argument("--intervals", type=int, nargs="+", default=[5, 10, 15])
+    ap.add_argument("--paths", type=int, default=20)
+    ap.add_argument("--single", type=int, default=5)
+    ap.add_argument("--ipopt-paths", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    if args.part == "report":
+        return report()
+    import jax
+
+    import totgc_jax as tg
+
+    jax.config.update("jax_compilation_cache_dir", tempfile.mkdtemp(prefix="totgc_fig6_"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    robot = tg.load_robot("ur5")
+    limits = limit_set(robot, "A")
+    (RESULTS / "raw").mkdir(parents=True, exist_ok=True)
+    for k in args.intervals:
+        for w in args.waypoints:
+            cell = run_cell(robot, limits, w, k, args.paths, args.single, args.ipopt_paths, args.seed)
+            (RESULTS / "raw" / f"fig6_{w:02d}x{k:02d}.json").write_text(json.dumps(cell, indent=1))
+            print(f"{w} waypoints x {k}: single {np.median(cell['single_s']) if cell['single_s'] else float('nan'):.2f}s, "
+                  f"batched {cell['batch_per_path_s']:.2f}s/path, IPOPT "
+                  f"{np.median([r['wall_s'] for r in cell['ipopt']]) if cell['ipopt'] else float('nan'):.2f}s, "
+                  f"{cell['certified']}/{cell['paths']} certified", flush=True)
+
+
+if __name__ == "__main__":
+    main()
