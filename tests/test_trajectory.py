@@ -81,3 +81,60 @@ def test_save_load_round_trip(tmp_path, traj):
 def test_shapes_are_checked(traj):
     with pytest.raises(ValueError, match="tau"):
         dataclasses.replace(traj, tau=traj.tau[:-1])
+
+
+@pytest.mark.parametrize("fmt", ["npz", "csv", "json"])
+def test_export_round_trip(tmp_path, robot, traj, fmt):
+    """Every format loads back to the very same trajectory (csv and json carry the exact knots)."""
+    path = tmp_path / f"traj.{fmt}"
+    traj.save(path, robot=robot, rate_hz=200.0)
+    assert Trajectory.load(path) == traj
+    # an explicit format wins over the suffix
+    other = tmp_path / "traj.dat"
+    traj.save(other, format=fmt, robot=robot)
+    if fmt == "npz":
+        assert Trajectory.load(other) == traj
+
+
+def test_ros_joint_trajectory_layout(robot, traj):
+    d = traj.joint_trajectory(robot, 100.0)
+    s = traj.sample(robot, 100.0)
+    assert d["joint_names"] == list(robot.joint_names) and len(d["points"]) == len(s.t) == 125
+    assert d["header"] == {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": ""}
+    for p, t, q, qd, qdd, tau in zip(d["points"], s.t, s.q, s.qd, s.qdd, s.tau):
+        assert set(p) == {"positions", "velocities", "accelerations", "effort", "time_from_start"}
+        stamp = p["time_from_start"]
+        assert isinstance(stamp["sec"], int) and 0 <= stamp["nanosec"] < 10**9
+        assert abs(stamp["sec"] + stamp["nanosec"] * 1e-9 - t) <= 0.5e-9
+        assert p["positions"] == q.tolist() and p["velocities"] == qd.tolist()
+        assert p["accelerations"] == qdd.tolist() and p["effort"] == tau.tolist()
+    assert d["points"][-1]["time_from_start"] == {"sec": 1, "nanosec": 234500000}
+    assert "totgc_knots" not in traj.joint_trajectory(robot, 100.0, knots=False)
+
+
+def test_csv_rows_are_the_samples(tmp_path, robot, traj):
+    path = tmp_path / "traj.csv"
+    traj.save(path, robot=robot, rate_hz=100.0)
+    rows = np.loadtxt(path, delimiter=",")
+    s = traj.sample(robot, 100.0)
+    np.testing.assert_allclose(rows, np.column_stack([s.t, s.q, s.qd, s.qdd, s.tau]), rtol=1e-11, atol=1e-11)
+    header = [line for line in path.read_text().splitlines() if line.startswith("# columns:")][0]
+    assert header.split(": ")[1].split(",")[:3] == ["t", f"q_{robot.joint_names[0]}", f"q_{robot.joint_names[1]}"]
+
+
+def test_export_errors(tmp_path, robot, traj):
+    with pytest.raises(ValueError, match="robot"):
+        traj.save(tmp_path / "x.csv")
+    with pytest.raises(ValueError, match="rate"):
+        traj.save(tmp_path / "x.json", robot=robot, rate_hz=0.0)
+    with pytest.raises(ValueError, match="unknown trajectory format"):
+        traj.save(tmp_path / "x.npz", format="xml")
+    with pytest.raises(ValueError, match="rate"):
+        traj.sample(robot, -1.0)
+    (tmp_path / "foreign.json").write_text('{"joint_names": [], "points": []}')
+    with pytest.raises(ValueError, match="totgc_knots"):
+        Trajectory.load(tmp_path / "foreign.json")
+    (tmp_path / "foreign.csv").write_text("0,1\n")
+    with pytest.raises(ValueError, match="knots"):
+        Trajectory.load(tmp_path / "foreign.csv")
+    assert not (tmp_path / "x.csv").exists() and not (tmp_path / "x.json").exists()

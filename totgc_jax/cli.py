@@ -1,40 +1,115 @@
 """Command line: totgc plan | batch | check | demo (CONTRACT section 5).
 
 Exit status 0 on success, 1 when a path is not certified, 2 on bad input; errors
-are one line on stderr, never a traceback.
+are one line on stderr, never a traceback, and nothing is written: every input is
+checked before planning, outputs are written last.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import math
 import os
 import sys
+import threading
+import time
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
+_START = time.perf_counter()  # the process's start, near enough: the entry point imports this module first
 EXIT_OK, EXIT_NOT_CERTIFIED, EXIT_BAD_INPUT = 0, 1, 2
+FORMATS = ("npz", "csv", "json")
+#: the demo's built-in path and limits (package data)
+DEMO_WAYPOINTS = "package_sorting_ur5.csv"
+DEMO_LIMITS = "package_sorting_ur5_limits.json"
+#: intervals per segment of the demo (see README: compile time does not grow with it, solve time does)
+DEMO_INTERVALS = 4
+#: the demo solves without the peak-only warm start by default: one ALM run in the compiled solver instead
+#: of two (compiles in about 2/3 of the time; on its path, the same T to 0.01%); --warm-start restores it
+DEMO_WARM_START = False
 
 
 class InputError(Exception):
     """Bad input: reported as one line, exit status 2."""
 
 
-def _load_waypoints(path: str, batch: bool = False) -> np.ndarray:
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (exit status 2), like every other bad input."""
+
+    def error(self, message):  # noqa: D102
+        print(f"totgc: error: {message} (see totgc {self.prog.split()[-1]} --help)", file=sys.stderr)
+        raise SystemExit(EXIT_BAD_INPUT)
+
+
+def _positive(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(x) and x > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return x
+
+
+def _positive_int(text: str) -> int:
+    try:
+        k = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if k < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {k}")
+    return k
+
+
+# ----------------------------------------------------------------------------- inputs
+
+
+def _load_array(path: str, what: str) -> np.ndarray:
     p = Path(path)
+    if not p.exists():
+        raise InputError(f"{what} file not found: {path}")
     if not p.is_file():
-        raise InputError(f"waypoints file not found: {path}")
+        raise InputError(f"{what} path is not a file: {path}")
     try:
         if p.suffix.lower() == ".npy":
-            W = np.load(p, allow_pickle=False)
+            A = np.load(p, allow_pickle=False)
         else:
-            W = np.loadtxt(p, delimiter=",", comments="#", ndmin=2)
-    except Exception as e:
-        raise InputError(f"cannot read waypoints {path}: {e}") from None
-    want = 3 if batch else 2
-    if W.ndim != want:
-        raise InputError(f"{path}: expected an array of shape {'(B, N+1, n)' if batch else '(N+1, n)'}, got {W.shape}")
-    return np.asarray(W, dtype=float)
+            import warnings
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # "input contained no data": reported below
+                A = np.loadtxt(p, delimiter=",", comments="#", ndmin=2)
+    except Exception as e:  # numpy raises ValueError, OSError, UnicodeDecodeError, ...
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise InputError(f"cannot read {what} {path}: {msg}") from None
+    if not np.issubdtype(A.dtype, np.number):
+        raise InputError(f"{what} {path}: expected numbers, got an array of {A.dtype}")
+    return np.asarray(A, dtype=float)
+
+
+def _check_waypoints(robot, limits, W: np.ndarray, label: str, batch: bool = False) -> None:
+    """One-line InputError for every malformed or infeasible path (CONTRACT sections 2, 4)."""
+    from .planner import infeasibility
+
+    want = "(B, N+1, n)" if batch else "(N+1, n)"
+    if W.size == 0:
+        raise InputError(f"{label}: empty path (no waypoints)")
+    if W.ndim != (3 if batch else 2):
+        raise InputError(f"{label}: expected an array of shape {want} with n = {robot.n}, got shape {W.shape}")
+    if W.shape[-1] != robot.n:
+        raise InputError(f"{label}: waypoints have {W.shape[-1]} joints, robot {robot.name} has {robot.n}")
+    if W.shape[-2] < 2:
+        raise InputError(f"{label}: a path needs at least 2 waypoints, got {W.shape[-2]}")
+    bad = np.argwhere(~np.isfinite(W))
+    if bad.size:
+        where = ", ".join(f"{k} {i}" for k, i in zip(("path", "waypoint", "joint")[-W.ndim:], bad[0]))
+        raise InputError(f"{label}: NaN or inf at {where}")
+    if not batch:
+        reason = infeasibility(robot, limits, W)
+        if reason:
+            raise InputError(f"{label}: {reason}")
 
 
 def _setup(args):
@@ -42,13 +117,59 @@ def _setup(args):
     import totgc_jax as tg
 
     robot = tg.load_robot(args.robot)
-    limits = tg.Limits.from_json(args.limits) if args.limits else tg.Limits.default(robot)
+    if args.limits:
+        if not Path(args.limits).is_file():
+            raise InputError(f"limits file not found: {args.limits}")
+        limits = tg.Limits.from_json(args.limits)
+    else:
+        limits = tg.Limits.default(robot)
     limits.validate(robot)
     return tg, robot, limits
 
 
-def _enable_compilation_cache() -> None:
-    """JAX's persistent compilation cache in a user cache folder (TOTGC_CACHE_DIR overrides)."""
+def _check_output(path, what: str) -> Path:
+    """An output path whose folder exists (checked before planning, written after)."""
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{what} {path} is a folder, not a file")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError(f"folder of the {what} does not exist: {parent}")
+    if not os.access(parent, os.W_OK):
+        raise InputError(f"folder of the {what} is not writable: {parent}")
+    return p
+
+
+def _load_trajectory(tg, path: str, robot, W: np.ndarray):
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"trajectory file not found: {path}")
+    try:
+        traj = tg.Trajectory.load(p)
+    except Exception as e:
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise InputError(f"cannot read trajectory {path}: {msg}") from None
+    if traj.n != robot.n:
+        raise InputError(f"trajectory {path} has {traj.n} joints, robot {robot.name} has {robot.n}")
+    for k in ("t", "q", "qd", "qdd", "tau"):
+        if not np.all(np.isfinite(getattr(traj, k))):
+            raise InputError(f"trajectory {path}: NaN or inf in {k}")
+    if traj.M < 1 or not np.all(np.diff(traj.t) > 0):
+        raise InputError(f"trajectory {path}: knot times must increase strictly, with at least one interval")
+    if len(traj.waypoint_index) != len(W):
+        raise InputError(f"trajectory {path} passes {len(traj.waypoint_index)} waypoints, the waypoints file has {len(W)}")
+    return traj
+
+
+# ----------------------------------------------------------------------------- shared
+
+
+def enable_compilation_cache() -> str:
+    """JAX's persistent compilation cache in a user cache folder (TOTGC_CACHE_DIR overrides); returns it.
+
+    A second process planning the same problem shapes loads the compiled solver from there
+    instead of compiling it again (30-90 s on a 2-core CPU).
+    """
     import jax
 
     folder = os.environ.get("TOTGC_CACHE_DIR") or os.path.join(
@@ -56,6 +177,38 @@ def _enable_compilation_cache() -> None:
     os.makedirs(folder, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", folder)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    return folder
+
+
+_enable_compilation_cache = enable_compilation_cache  # former name
+
+
+class CompileTimer:
+    """Seconds spent compiling (tracing, lowering, XLA or loading from the persistent cache), summed
+    over threads, while the ``with`` block runs (JAX's monitoring events)."""
+
+    _EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/jaxpr_to_mlir_module_duration",
+               "/jax/core/compile/backend_compile_duration")
+
+    def __init__(self):
+        self.seconds = 0.0
+        self._lock = threading.Lock()
+
+    def __enter__(self):
+        import jax
+
+        jax.monitoring.register_event_duration_secs_listener(self._listen)
+        return self
+
+    def __exit__(self, *exc):
+        import jax
+
+        jax.monitoring.unregister_event_duration_listener(self._listen)
+
+    def _listen(self, event, duration, **kwargs):
+        if event in self._EVENTS:
+            with self._lock:
+                self.seconds += duration
 
 
 def _report(result) -> str:
@@ -67,112 +220,282 @@ def _report(result) -> str:
     return line
 
 
+def _save_plot(fig, path) -> None:
+    fig.savefig(path, dpi=110)
+
+
+# ----------------------------------------------------------------------------- commands
+
+
 def cmd_plan(args) -> int:
     tg, robot, limits = _setup(args)
-    W = _load_waypoints(args.waypoints)
+    W = _load_array(args.waypoints, "waypoints")
+    _check_waypoints(robot, limits, W, args.waypoints)
+    out = _check_output(args.out, "output")
+    from .trajectory import format_from_path
+
+    fmt = args.format or format_from_path(out)
+    plot = _check_output(args.plot, "plot") if args.plot else None
     result = tg.plan(robot, limits, W, args.intervals_per_segment)
     if result.trajectory is None:
         raise InputError(f"infeasible: {result.reason}")
-    result.trajectory.save(args.out)
+    fig = None
+    if plot is not None:
+        from .plots import trajectory_figure
+
+        fig = trajectory_figure(robot, limits, W, result.trajectory, result.certificate)
+    result.trajectory.save(out, format=fmt, robot=robot, rate_hz=args.rate)
     print(_report(result))
-    print(f"wrote {args.out}")
+    print(f"wrote {out} ({fmt}{f', sampled at {args.rate:g} Hz' if fmt != 'npz' else ''})")
+    if fig is not None:
+        _save_plot(fig, plot)
+        print(f"wrote {plot}")
     return EXIT_OK if result.certified else EXIT_NOT_CERTIFIED
 
 
 def cmd_batch(args) -> int:
     tg, robot, limits = _setup(args)
-    P = _load_waypoints(args.paths, batch=True)
-    result = tg.plan(robot, limits, P, args.intervals_per_segment)
-    result.save(args.out)
+    from .planner import PlanResult, infeasibility
+
+    P = _load_array(args.paths, "paths")
+    _check_waypoints(robot, limits, P, args.paths, batch=True)
+    out = _check_output(args.out, "output")
+    plot = _check_output(args.plot, "plot") if args.plot else None
+    reasons = [infeasibility(robot, limits, W) for W in P]
+    if all(reasons):
+        raise InputError(f"{args.paths}: no path is feasible; path 0: {reasons[0]}")
+    show = not args.quiet and sys.stderr.isatty()
+    results = []  # plan_chunks pads the last chunk: every chunk reuses one compiled solver
+    for _, chunk in tg.plan_chunks(robot, limits, P, args.intervals_per_segment, chunk_size=args.chunk_size,
+                                   progress=show):
+        results.extend(chunk.paths)
+    result = PlanResult(tuple(results))
+    fig = None
+    if plot is not None:
+        from .plots import batch_figure
+
+        fig = batch_figure(result)
+    result.save(out)
     ok = sum(s == "certified" for s in result.status)
-    print(f"{ok}/{len(result)} certified, median T = {np.nanmedian(result.T):.4f} s; wrote {args.out}")
+    print(f"{ok}/{len(result)} certified, median T = {np.nanmedian(result.T):.4f} s; wrote {out}")
     for i, p in enumerate(result.paths):
         if not p.certified:
             print(f"path {i}: {p.status}: {p.reason}")
+    if fig is not None:
+        _save_plot(fig, plot)
+        print(f"wrote {plot}")
     return EXIT_OK if ok == len(result) else EXIT_NOT_CERTIFIED
 
 
 def cmd_check(args) -> int:
     tg, robot, limits = _setup(args)
-    W = _load_waypoints(args.waypoints)
-    try:
-        traj = tg.Trajectory.load(args.trajectory)
-    except FileNotFoundError:
-        raise InputError(f"trajectory file not found: {args.trajectory}") from None
-    except Exception as e:
-        raise InputError(f"cannot read trajectory {args.trajectory}: {e}") from None
-    if traj.n != robot.n:
-        raise InputError(f"trajectory has {traj.n} joints, robot {robot.name} has {robot.n}")
+    W = _load_array(args.waypoints, "waypoints")
+    _check_waypoints(robot, limits, W, args.waypoints)
+    traj = _load_trajectory(tg, args.trajectory, robot, W)
+    plot = _check_output(args.plot, "plot") if args.plot else None
     cert = tg.certify(robot, limits, W, traj)
     print(cert)
+    if plot is not None:
+        from .plots import trajectory_figure
+
+        _save_plot(trajectory_figure(robot, limits, W, traj, cert), plot)
+        print(f"wrote {plot}")
     return EXIT_OK if cert.certified else EXIT_NOT_CERTIFIED
 
 
+def peak_limits_same_shape(limits):
+    """The peak-only problem with the RMS structure of ``limits``: every RMS limit set to its peak.
+
+    An RMS of |x| never exceeds the peak of |x|, so these RMS limits cannot bind, and the
+    problem is the peak-only one; with the same pytree structure as ``limits`` it reuses the
+    compiled solver instead of compiling a second problem (a minute on a 2-core CPU).
+    """
+    return dataclasses.replace(
+        limits,
+        velocity_rms={k: np.asarray(limits.velocity_peak, dtype=float) for k in limits.velocity_rms},
+        torque_rms={k: np.asarray(limits.torque_peak, dtype=float) for k in limits.torque_rms},
+    )
+
+
 def cmd_demo(args) -> int:
+    with CompileTimer() as timer:
+        return _demo(args, timer)
+
+
+def _demo(args, timer) -> int:
     import totgc_jax as tg
 
-    robot = tg.load_robot("ur5")
-    W = np.loadtxt(resources.files("totgc_jax") / "data" / "package_sorting_ur5.csv", delimiter=",", ndmin=2)
-    limits = tg.Limits.default(robot)
+    from .baselines.toppra import ToppraError, plan_toppra, reduced_peak_toppra
+    from .report import evaluate, most_loaded_joint, tables
+
+    data = resources.files("totgc_jax") / "data"
+    robot = tg.load_robot(args.robot)
+    with resources.as_file(data / DEMO_LIMITS) as p:
+        limits = tg.Limits.from_json(args.limits or p)
+    limits.validate(robot)
+    with resources.as_file(data / DEMO_WAYPOINTS) as p:
+        W = _load_array(args.waypoints or str(p), "waypoints")
+    _check_waypoints(robot, limits, W, args.waypoints or DEMO_WAYPOINTS)
     out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"output folder {out} exists and is not a folder")
+    K = args.intervals_per_segment
+    print(f"robot {robot.name} ({robot.n} joints), {len(W)} waypoints"
+          f"{' (package sorting: a pick, places across a conveyor)' if not args.waypoints else ''}, "
+          f"TOTG-C with {K} intervals per segment{', peak-only warm start' if args.warm_start else ''}; "
+          f"limits: {args.limits or 'built-in ' + DEMO_LIMITS}")
+
+    # TOPP-RA (Pinocchio dynamics, no planner compile) runs beside the TOTG-C compile and solves
+    baseline: dict = {}
+
+    def run_toppra():
+        t0 = time.perf_counter()
+        for key, fn in (("full", plan_toppra), ("reduced", reduced_peak_toppra)):
+            try:
+                baseline[key] = fn(robot, limits, W)
+            except ToppraError as e:
+                baseline[key] = str(e)
+            except ImportError as e:
+                baseline[key] = f"{e} (pip install toppra)"
+            except Exception as e:  # reported, never a traceback from a thread
+                baseline[key] = f"{type(e).__name__}: {e}"
+        baseline["seconds"] = time.perf_counter() - t0
+
+    worker = threading.Thread(target=run_toppra, daemon=True)
+    worker.start()
+    t0 = time.perf_counter()
+    full = tg.plan(robot, limits, W, K, warm_start=args.warm_start)
+    t_full = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    peak = tg.plan(robot, peak_limits_same_shape(limits), W, K, warm_start=args.warm_start)
+    t_peak = time.perf_counter() - t0
+    worker.join()
+    if full.trajectory is None or peak.trajectory is None:
+        raise InputError(f"infeasible: {full.reason or peak.reason}")
+
+    rows = [evaluate(robot, limits, "TOTG-C", full.trajectory, W, certificate=full.certificate),
+            evaluate(robot, limits, "TOTG-C peak only", peak.trajectory, W)]
+    notes = [f"TOTG-C: {full.status}" + (f" ({full.reason})" if full.reason else "")
+             + f"; TOTG-C peak only: {peak.status} for the peak limits (judged here against all limits)",
+             "TOPP-RA: spline through the waypoints, velocity + acceleration + torque peaks; measured on its motion "
+             "converted to constant-acceleration knots (totgc_jax/baselines/toppra.py)"]
+    toppra_files = {}
+    for key, label, fname in (("full", "TOPP-RA", "toppra.npz"), ("reduced", None, "toppra_reduced.npz")):
+        r = baseline[key]
+        if isinstance(r, str):
+            notes.append(f"{'TOPP-RA' if key == 'full' else 'TOPP-RA with reduced peaks'} failed: {r}")
+            continue
+        if key == "reduced":
+            label = f"TOPP-RA x{r.scale:.2f} peaks"
+            notes.append(f"{label}: bisection on the peak scale ({r.solves} TOPP-RA runs) until every RMS ratio "
+                         f"<= 1.001 (the paper used a fixed 70%)")
+        rows.append(evaluate(robot, limits, label, r.trajectory, W, certificate=r.certificate))
+        toppra_files[fname] = r.trajectory
+    joint = most_loaded_joint(rows)
+    text = tables(rows, limits, robot, joint)
+    print()
+    print(text)
+    print()
+    print("\n".join(notes))
+
+    from .plots import comparison_figure
+
+    fig = comparison_figure(robot, limits, rows, joint,
+                            title=f"{robot.name} {'package sorting' if not args.waypoints else Path(args.waypoints).name}"
+                                  f", joint {robot.joint_names[joint]}: TOTG-C vs TOPP-RA under peak and RMS limits")
     out.mkdir(parents=True, exist_ok=True)
-    print(f"robot {robot.name}, {len(W)} waypoints (package sorting), intervals per segment {args.intervals_per_segment}")
-    rows = []
-    for name, lim in (("TOTG-C (peak + RMS)", limits), ("TOTG-C peak limits only", limits.peak_only())):
-        r = tg.plan(robot, lim, W, args.intervals_per_segment)
-        full = tg.certify(robot, limits, W, r.trajectory)  # judged against all limits
-        rows.append((name, r, full))
-        r.trajectory.save(out / f"{'totgc' if lim is limits else 'totgc_peak_only'}.npz")
-    keys = list(rows[0][2].ratios)
-    joint = int(np.argmax(np.max(np.stack([rows[1][2].ratios[k] for k in keys]), axis=0)))
-    print(f"\nratios to each limit for the most loaded joint ({robot.joint_names[joint]}); * = violated")
-    print(f"{'planner':26s} {'T [s]':>7s} " + " ".join(f"{k:>19s}" for k in keys))
-    for name, r, full in rows:
-        cells = " ".join(f"{full.ratios[k][joint]:18.3f}{'*' if full.ratios[k][joint] > 1.001 else ' '}" for k in keys)
-        print(f"{name:26s} {r.T:7.3f} {cells}")
-    print(f"\nwrote trajectories to {out}/")
+    files = {"totgc.npz": full.trajectory, "totgc_peak_only.npz": peak.trajectory, **toppra_files}
+    for name, traj in files.items():
+        traj.save(out / name)
+    full.trajectory.save(out / "totgc.json", robot=robot, rate_hz=args.rate)
+    fig.savefig(out / "comparison.png", dpi=110)
+    (out / "tables.txt").write_text(text + "\n\n" + "\n".join(notes) + "\n")
+    import jax
+
+    total = time.perf_counter() - _START
+    print(f"\nwrote {out}/: {', '.join(files)}, totgc.json (ROS JointTrajectory at {args.rate:g} Hz), "
+          f"comparison.png, tables.txt")
+    print(f"{total:.1f} s in all; compilation (tracing, XLA or loading from the cache "
+          f"{jax.config.jax_compilation_cache_dir}) {timer.seconds:.1f} s summed over both threads; the two TOTG-C "
+          f"plans {t_full:.1f} s + {t_peak:.1f} s (the first includes the solver's compilation), TOPP-RA "
+          f"{baseline.get('seconds', float('nan')):.1f} s beside them")
     return EXIT_OK
 
 
+# ----------------------------------------------------------------------------- parser
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="totgc", description="Time-optimal trajectories under peak and RMS limits.")
-    sub = p.add_subparsers(dest="command", required=True)
+    p = _Parser(prog="totgc", description="Time-optimal trajectories under peak and RMS limits.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     def common(sp, waypoints=True):
         sp.add_argument("--robot", default="ur5", help="built-in name (ur5, ur10, panda, xarm7) or URDF path")
         sp.add_argument("--limits", help="limits JSON (CONTRACT section 4); default: Limits.default(robot)")
         if waypoints:
             sp.add_argument("--waypoints", required=True, help="waypoints .csv or .npy, shape (N+1, n)")
-        sp.add_argument("--intervals-per-segment", type=int, default=10)
+
+    def intervals(sp, default=10):
+        sp.add_argument("--intervals-per-segment", type=_positive_int, default=default,
+                        help=f"intervals per segment (default {default})")
 
     sp = sub.add_parser("plan", help="plan one path")
     common(sp)
-    sp.add_argument("--out", required=True, help="trajectory .npz")
+    intervals(sp)
+    sp.add_argument("--out", required=True, help="trajectory file (.npz, .csv or .json)")
+    sp.add_argument("--format", choices=FORMATS,
+                    help="npz: the knots (CONTRACT section 4); csv: t, q, qd, qdd, tau rows at --rate; json: ROS "
+                         "trajectory_msgs/JointTrajectory at --rate (default: from the --out suffix, else npz)")
+    sp.add_argument("--rate", type=_positive, default=100.0, help="sampling rate of csv and json, Hz (default 100)")
+    sp.add_argument("--plot", help="also write a figure of the trajectory (PNG, PDF or SVG)")
     sp.set_defaults(func=cmd_plan)
+
     sp = sub.add_parser("batch", help="plan a batch of paths")
     common(sp, waypoints=False)
+    intervals(sp)
     sp.add_argument("--paths", required=True, help=".npy of shape (B, N+1, n)")
     sp.add_argument("--out", required=True, help="batch .npz")
+    sp.add_argument("--chunk-size", type=_positive_int, default=64,
+                    help="paths per tg.plan call (default 64); the progress bar advances per chunk")
+    sp.add_argument("--quiet", action="store_true", help="no progress bar (it is off anyway when stderr is no terminal)")
+    sp.add_argument("--plot", help="also write histograms of T and of the worst constraint ratio")
     sp.set_defaults(func=cmd_batch)
+
     sp = sub.add_parser("check", help="certify a trajectory")
     common(sp)
-    sp.add_argument("trajectory", help="trajectory .npz")
+    sp.add_argument("trajectory", help="trajectory file (.npz, .csv or .json written by totgc plan)")
+    sp.add_argument("--plot", help="also write a figure of the trajectory, the worst joint highlighted")
     sp.set_defaults(func=cmd_check)
-    sp = sub.add_parser("demo", help="plan the built-in package-sorting path and compare")
-    sp.add_argument("--out", default="totgc_out", help="output folder")
-    sp.add_argument("--intervals-per-segment", type=int, default=10)
+
+    sp = sub.add_parser("demo", help="TOTG-C vs TOPP-RA on the built-in package-sorting path")
+    sp.add_argument("--out", default="totgc_out", help="output folder (default totgc_out)")
+    intervals(sp, DEMO_INTERVALS)
+    sp.add_argument("--robot", default="ur5", help=argparse.SUPPRESS)
+    sp.add_argument("--limits", help="limits JSON instead of the built-in demo limits")
+    sp.add_argument("--waypoints", help="waypoints instead of the built-in package-sorting path")
+    sp.add_argument("--rate", type=_positive, default=100.0, help="sampling rate of totgc.json, Hz (default 100)")
+    sp.add_argument("--warm-start", action=argparse.BooleanOptionalAction, default=DEMO_WARM_START,
+                    help="start TOTG-C from the peak-only problem on a coarser grid (paper eq. 16; tg.plan's "
+                         "default). Off by default in the demo: it compiles faster without")
     sp.set_defaults(func=cmd_demo)
     return p
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
     try:
-        _enable_compilation_cache()
+        args = build_parser().parse_args(argv)
+    except SystemExit as e:  # --help (0) or a usage error (2, already reported on one line)
+        return int(e.code or 0)
+    try:
+        enable_compilation_cache()
         return args.func(args)
     except (InputError, ValueError, OSError) as e:
-        print(f"totgc: error: {e}", file=sys.stderr)
+        msg = " ".join(str(e).split()) or type(e).__name__
+        print(f"totgc: error: {msg}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("totgc: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

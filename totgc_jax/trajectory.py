@@ -8,8 +8,10 @@ the robot's JAX inverse dynamics evaluated in a float64 context.
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
-from typing import Union
+from pathlib import Path
+from typing import Optional, Union
 
 import jax
 import numpy as np
@@ -18,6 +20,11 @@ from .robot import Robot
 from .robot.dynamics import inverse_dynamics
 
 _ARRAYS = ("t", "q", "qd", "qdd", "tau", "waypoint_index")
+#: file formats of :meth:`Trajectory.save`: knots (npz), or samples at a rate plus the knots (csv, json)
+FORMATS = ("npz", "csv", "json")
+#: sampling rate of the csv and json exports when none is given, Hz
+DEFAULT_RATE_HZ = 100.0
+_KNOTS_KEY = "totgc_knots"  # json: the exact knots beside the ROS fields; csv: a '# knots:' comment line
 _inverse_dynamics = jax.jit(inverse_dynamics)
 
 
@@ -152,7 +159,14 @@ class Trajectory:
         return Samples(t, q, qd, qdd, inverse_dynamics64(robot, q, qd, qdd))
 
     def sample(self, robot: Robot, rate_hz: float) -> Samples:
-        """The motion on the uniform grid 0, 1/rate_hz, ..., with T as the last sample."""
+        """The motion on the uniform grid t = 0, 1/rate_hz, 2/rate_hz, ..., with T as the last sample.
+
+        Exact for the executed piecewise-quadratic motion (no interpolation): q, qd, qdd from
+        each sample's own interval (:meth:`evaluate`; at a knot, the interval on its right),
+        tau from the robot's float64 inverse dynamics at that state.
+        """
+        if not (np.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"the sampling rate must be a positive number of Hz, got {rate_hz}")
         count = int(np.floor(self.T * rate_hz + 1e-9))
         t = np.arange(count + 1) / rate_hz
         if self.T - t[-1] > 1e-9 / rate_hz:
@@ -167,17 +181,139 @@ class Trajectory:
         tau = inverse_dynamics64(robot, self.q[:-1], qd[:-1], qdd)
         return dataclasses.replace(self, t=self.t * factor, qd=qd, qdd=qdd, tau=tau)
 
-    def save(self, path: Union[str, os.PathLike]) -> None:
-        """Write the CONTRACT section 4 ``.npz`` (plus ``joint_names``) to exactly ``path``."""
-        with open(path, "wb") as f:
-            np.savez(f, **{k: getattr(self, k) for k in _ARRAYS}, joint_names=np.array(self.joint_names, dtype=str))
+    def joint_trajectory(self, robot: Robot, rate_hz: float = DEFAULT_RATE_HZ, knots: bool = True) -> dict:
+        """The motion sampled at ``rate_hz`` as a ROS ``trajectory_msgs/JointTrajectory`` dict.
+
+        Keys: ``header`` (zero stamp, empty frame), ``joint_names``, ``points``: one per sample
+        of :meth:`sample`, each with ``positions``, ``velocities``, ``accelerations`` (rad,
+        rad/s, rad/s^2), ``effort`` (N m) and ``time_from_start`` ``{sec, nanosec}``.
+        With ``knots`` the exact knots ride along under the extra key ``"totgc_knots"`` so that
+        :meth:`load` gives back this very trajectory; a strict ROS message converter wants it
+        dropped (``d.pop("totgc_knots")``).
+        """
+        s = self.sample(robot, rate_hz)
+        ns = np.round(s.t * 1e9).astype(np.int64)
+        points = [
+            {
+                "positions": q.tolist(),
+                "velocities": qd.tolist(),
+                "accelerations": qdd.tolist(),
+                "effort": tau.tolist(),
+                "time_from_start": {"sec": int(k // 10**9), "nanosec": int(k % 10**9)},
+            }
+            for q, qd, qdd, tau, k in zip(s.q, s.qd, s.qdd, s.tau, ns)
+        ]
+        out = {
+            "header": {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": ""},
+            "joint_names": list(self.joint_names or robot.joint_names),
+            "points": points,
+        }
+        if knots:
+            out[_KNOTS_KEY] = self._knots_dict()
+        return out
+
+    def _knots_dict(self) -> dict:
+        return {k: getattr(self, k).tolist() for k in _ARRAYS} | {"joint_names": list(self.joint_names)}
+
+    @classmethod
+    def _from_knots_dict(cls, d: dict, source: str) -> "Trajectory":
+        missing = [k for k in _ARRAYS if k not in d]
+        if missing:
+            raise ValueError(f"{source}: the knots lack {', '.join(missing)}")
+        arrays = {}
+        for k in _ARRAYS:
+            try:
+                arrays[k] = np.array(d[k], dtype=np.int64 if k == "waypoint_index" else np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"{source}: knot field {k!r} is not a numeric array") from None
+        n = arrays["q"].shape[-1] if arrays["q"].ndim == 2 else 0
+        if arrays["qdd"].size == 0 and n:  # (0, n) lists come back as (0,)
+            arrays["qdd"] = arrays["qdd"].reshape(0, n)
+            arrays["tau"] = arrays["tau"].reshape(0, n)
+        return cls(**arrays, joint_names=tuple(d.get("joint_names", ())))
+
+    def _csv_text(self, robot: Robot, rate_hz: float) -> str:
+        s = self.sample(robot, rate_hz)
+        names = list(self.joint_names or robot.joint_names)
+        columns = ["t"] + [f"{kind}_{j}" for kind in ("q", "qd", "qdd", "tau") for j in names]
+        head = [
+            f"# totgc_jax trajectory sampled at {rate_hz:g} Hz: t [s], q [rad], qd [rad/s], qdd [rad/s^2], "
+            f"tau [N m] per joint; T = {self.T!r} s",
+            f"# knots: {json.dumps(self._knots_dict())}",
+            "# columns: " + ",".join(columns),
+        ]
+        table = np.column_stack([s.t, s.q, s.qd, s.qdd, s.tau])
+        rows = [",".join(f"{v:.12g}" for v in row) for row in table]
+        return "\n".join(head + rows) + "\n"
+
+    def save(
+        self,
+        path: Union[str, os.PathLike],
+        format: Optional[str] = None,
+        robot: Optional[Robot] = None,
+        rate_hz: float = DEFAULT_RATE_HZ,
+    ) -> None:
+        """Write the trajectory to exactly ``path``.
+
+        format: ``"npz"`` (CONTRACT section 4 plus ``joint_names``), ``"csv"`` or ``"json"``;
+        default from the file's suffix (npz when it is none of them). csv and json hold the
+        motion sampled at ``rate_hz`` (:meth:`sample`, so they need the ``robot`` for the
+        torque) and the exact knots, in a ``# knots:`` comment line (csv) or under
+        ``"totgc_knots"`` (json, else the ROS JointTrajectory layout of :meth:`joint_trajectory`).
+        The csv rows are ``t, q[n], qd[n], qdd[n], tau[n]``; ``np.loadtxt(path, delimiter=",")``
+        reads them (the header lines start with ``#``). :meth:`load` reads all three back to
+        an equal Trajectory.
+        """
+        fmt = format or format_from_path(path)
+        if fmt not in FORMATS:
+            raise ValueError(f"unknown trajectory format {fmt!r}: use one of {', '.join(FORMATS)}")
+        if fmt == "npz":
+            with open(path, "wb") as f:
+                np.savez(f, **{k: getattr(self, k) for k in _ARRAYS}, joint_names=np.array(self.joint_names, dtype=str))
+            return
+        if robot is None:
+            raise ValueError(f"saving a trajectory as {fmt} samples its torque: pass the robot")
+        if not (np.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"the sampling rate must be a positive number of Hz, got {rate_hz}")
+        text = self._csv_text(robot, rate_hz) if fmt == "csv" else json.dumps(self.joint_trajectory(robot, rate_hz)) + "\n"
+        with open(path, "w", encoding="utf-8") as f:
+            f.write(text)
 
     @classmethod
     def load(cls, path: Union[str, os.PathLike]) -> "Trajectory":
-        """Read a trajectory ``.npz`` written by :meth:`save` (``joint_names`` optional)."""
+        """Read a trajectory written by :meth:`save` (npz, csv or json, by the file's suffix)."""
+        fmt = format_from_path(path)
+        source = os.fspath(path)
+        if fmt == "json":
+            with open(path, encoding="utf-8") as f:
+                try:
+                    d = json.load(f)
+                except json.JSONDecodeError as e:
+                    raise ValueError(f"{source} is not valid JSON ({e})") from None
+            if not isinstance(d, dict) or _KNOTS_KEY not in d:
+                raise ValueError(f"{source} is not a totgc_jax trajectory: no {_KNOTS_KEY!r} entry")
+            return cls._from_knots_dict(d[_KNOTS_KEY], source)
+        if fmt == "csv":
+            with open(path, encoding="utf-8") as f:
+                for line in f:
+                    if not line.startswith("#"):
+                        break
+                    if line.startswith("# knots:"):
+                        try:
+                            d = json.loads(line[len("# knots:"):])
+                        except json.JSONDecodeError as e:
+                            raise ValueError(f"{source}: unreadable knots line ({e})") from None
+                        return cls._from_knots_dict(d, source)
+            raise ValueError(f"{source} is not a totgc_jax trajectory: no '# knots:' line")
         with np.load(path, allow_pickle=False) as data:
             missing = [k for k in _ARRAYS if k not in data]
             if missing:
-                raise ValueError(f"{os.fspath(path)} is not a trajectory file: missing {', '.join(missing)}")
+                raise ValueError(f"{source} is not a trajectory file: missing {', '.join(missing)}")
             names = tuple(data["joint_names"].tolist()) if "joint_names" in data else ()
             return cls(**{k: data[k] for k in _ARRAYS}, joint_names=names)
+
+
+def format_from_path(path: Union[str, os.PathLike]) -> str:
+    """``"csv"`` or ``"json"`` for those suffixes (any case), else ``"npz"``."""
+    suffix = Path(path).suffix.lower().lstrip(".")
+    return suffix if suffix in ("csv", "json") else "npz"
