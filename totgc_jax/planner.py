@@ -17,6 +17,7 @@ import numpy as np
 import jax
 import jax.numpy as jnp
 
+from . import diff as _diff
 from .certify import Certificate, certify
 from .limits import Limits, LimitsError, check_positions, check_rest_feasible
 from .problem import nlp
@@ -299,6 +300,8 @@ def plan(
     malformed input; limits no trajectory can meet give status "infeasible" with
     the reason.
     """
+    if _diff.is_traced(robot, limits, W):  # under jax.grad / jit / vmap: implicit differentiation (diff.py)
+        return _diff.plan(robot, limits, W, intervals_per_segment, warm_start=warm_start, options=options)
     limits.validate(robot)
     W = _validate_waypoints(robot, W)
     single = W.ndim == 2
