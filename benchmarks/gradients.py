@@ -166,27 +166,36 @@ def run_case(name, report):
         _, res["trajectory_bwd_first_s"], res["trajectory_bwd_s"] = timed(lambda: vjp(cot)[0], 2)
         res["free_directions"] = np.asarray(p.free_directions()).tolist()
         V = rng.normal(size=W.shape)
-        eps = 1e-4
-        plus = diff.solve_differentiable(robot, limits, Wj + eps * V, K)
-        minus = diff.solve_differentiable(robot, limits, Wj - eps * V, K)
-        traj = {"determined_max_rel_err": 0.0, "determined": 0, "undetermined": 0, "hold_rel_err": []}
+        steps = (1e-3, 1e-4)
+        fd_sol = {eps: [diff.solve_differentiable(robot, limits, Wj + s * eps * V, K) for s in (1, -1)]
+                  for eps in steps}
+        traj = {"determined": 0, "undetermined": 0}
+        errs = {eps: [] for eps in steps}
+        hold = []
         for k, key in enumerate(["t", "q", "qd", "tau"]):
             for j in ([None] if key == "t" else range(n)):
                 mask = np.ones_like(C[k]) if j is None else np.broadcast_to(np.arange(n) == j, C[k].shape)
                 c = tuple(jnp.asarray(C[k] * mask) if i == k else jnp.zeros_like(o) for i, o in enumerate(out))
                 an = np.einsum("bij,bij->b", np.asarray(vjp(c)[0]), V)
                 ah = np.einsum("bij,bij->b", np.asarray(vjp_hold(c)[0]), V)
-                d = (np.asarray(getattr(plus, key)) - np.asarray(getattr(minus, key))) / (2 * eps)
-                fd = np.sum((C[k] * mask * d).reshape(B, -1), axis=1)
+                fd = {}
+                for eps, (plus, minus) in fd_sol.items():
+                    d = (np.asarray(getattr(plus, key)) - np.asarray(getattr(minus, key))) / (2 * eps)
+                    fd[eps] = np.sum((C[k] * mask * d).reshape(B, -1), axis=1)
                 for b in range(B):
                     if np.isnan(an[b]):
                         traj["undetermined"] += 1
-                        traj["hold_rel_err"].append(rel(ah[b], fd[b]))
+                        hold.append(rel(ah[b], fd[steps[0]][b]))
                     else:
                         traj["determined"] += 1
-                        traj["determined_max_rel_err"] = max(traj["determined_max_rel_err"], rel(an[b], fd[b]))
-        h = traj.pop("hold_rel_err")
-        traj["hold_vs_fd_on_undetermined"] = {"median": float(np.median(h)), "max": float(np.max(h))} if h else None
+                        for eps in steps:
+                            errs[eps].append(rel(an[b], fd[eps][b]))
+        for eps in steps:
+            e = errs[eps]
+            traj[f"determined_rel_err_step_{eps:g}"] = {"max": max(e), "median": float(np.median(e))} if e else None
+        best = [min(a, b) for a, b in zip(errs[steps[0]], errs[steps[1]])]
+        traj["determined_rel_err_better_step"] = {"max": max(best), "median": float(np.median(best))} if best else None
+        traj["hold_vs_fd_on_undetermined"] = {"median": float(np.median(hold)), "max": float(np.max(hold))} if hold else None
         res["trajectory"] = traj
     report[name] = res
     print(name, json.dumps(res, indent=1), flush=True)
@@ -225,11 +234,11 @@ def exact_ad(report):
         sol, Wj = p._sol(), jnp.asarray(W)
         lay = nlp.Layout(Grid.make(K, W.shape[1] - 1), robot.n)
         t = time.perf_counter()
-        ad = jax.block_until_ready(diff._second_derivatives_ad(lay, False, sol, Wj, limits, robot))
+        ad = jax.block_until_ready(diff._derivatives_ad(lay, False, sol, Wj, limits, robot))
         t_ad = time.perf_counter() - t
-        fd = diff._second_derivatives_fd(lay, False, sol, Wj, limits, robot)
+        fd = diff._derivatives_fd(lay, False, sol, Wj, limits, robot)
         errs = {k: float(np.abs(np.asarray(a) - np.asarray(b)).max() / np.abs(np.asarray(a)).max())
-                for k, a, b in zip(["H", "L_theta_x", "J"], ad, fd)}
+                for k, a, b in zip(["H", "L_theta_x", "J", "Y_x", "Y_W"], ad, fd)}
 
         def outputs(W, hessian):
             tr = tg.plan(robot, limits, W, K).get_trajectory("nan", hessian)
@@ -245,27 +254,39 @@ def exact_ad(report):
 
 
 def descent(report, steps=10):
-    """Adam on the interior waypoints of the ur5 case's paths, endpoints fixed; each step certified."""
+    """Adam on the interior waypoints of the ur5 case's paths, endpoints fixed; each step certified.
+
+    A path whose gradient is not certified (status not ok: NaN gradient) is not updated by it:
+    it goes back half way to its last certified point instead."""
     robot, limits, W, K = case("ur5")
     opt = optax.adam(0.03)
     via = jnp.asarray(W[:, 1:-1])
+    last_ok = via
     state = opt.init(via)
-    hist = []
+    hist, rejected = [], 0
     with jax.enable_x64(True):
-        f = lambda v: jnp.sum(tg.plan(robot, limits, jnp.concatenate([W[:, :1], v, W[:, -1:]], axis=1), K).T)
+        def f(v):
+            p = tg.plan(robot, limits, jnp.concatenate([W[:, :1], v, W[:, -1:]], axis=1), K)
+            return jnp.sum(p.T), p.status
+
         for step in range(steps + 1):
             W_now = np.concatenate([W[:, :1], np.asarray(via), W[:, -1:]], axis=1)
             cert = tg.plan(robot, limits, W_now, K)
             hist.append({"step": step, "T_certified": cert.T.tolist(), "status": cert.status})
             if step == steps:
                 break
-            T, g = jax.value_and_grad(f)(via)
-            hist[-1]["T_solver_sum"] = float(T)
-            updates, state = opt.update(g, state)
-            via = optax.apply_updates(via, updates)
+            (T, status), g = jax.value_and_grad(f, has_aux=True)(via)
+            ok = np.asarray(status) == diff.OK
+            hist[-1]["gradient_status"] = [diff.status_name(c) for c in np.asarray(status)]
+            rejected += int((~ok).sum())
+            mask = jnp.asarray(ok)[:, None, None]
+            updates, state = opt.update(jnp.where(mask, g, 0.0), state)
+            last_ok = jnp.where(mask, via, last_ok)
+            via = jnp.where(mask, optax.apply_updates(via, updates), 0.5 * (via + last_ok))
     T0, T1 = sum(hist[0]["T_certified"]), sum(hist[-1]["T_certified"])
     report["descent"] = {"optimizer": "optax.adam(0.03) on the interior waypoints, endpoints fixed",
                          "steps": steps, "all_certified": all(s == "certified" for h in hist for s in h["status"]),
+                         "uncertified_gradients": rejected,
                          "T_sum_first": T0, "T_sum_last": T1, "decrease": 1 - T1 / T0,
                          "monotone": all(sum(a["T_certified"]) > sum(b["T_certified"]) for a, b in zip(hist, hist[1:])),
                          "history": hist}
@@ -306,10 +327,21 @@ def markdown(report) -> str:
         pm = s["dT_dpayload_mass"]
         lines.append(f"| dT*/d(mass of {pm['body']} body), rel. error | {pm['rel_err']:.1e} "
                      f"({pm['gradient']:.3e} s/kg) | - |")
-    for c, label in ((s, "small"), (u, "ur5")):
-        c["_traj"] = (f"{c['trajectory']['determined']} determined: max {c['trajectory']['determined_max_rel_err']:.1e}; "
-                      f"{c['trajectory']['undetermined']} NaN (free directions {c['free_directions']})")
-    lines.append(f"| knot t, q, qd, tau (per joint), rel. error | {s['_traj']} | {u['_traj']} |")
+    for c in (s, u):
+        t = c["trajectory"]
+        e3, e4, eb = (t["determined_rel_err_step_0.001"], t["determined_rel_err_step_0.0001"],
+                      t["determined_rel_err_better_step"])
+        c["_traj"] = (f"{t['determined']} determined: max {e3['max']:.1e} (step 1e-3), {e4['max']:.1e} (step 1e-4), "
+                      f"{eb['max']:.1e} (the better step per output); {t['undetermined']} NaN "
+                      f"(free directions per path {c['free_directions']})")
+    lines.append(f"| knot t, q, qd, tau, one cotangent per output and joint, rel. error | {s['_traj']} | "
+                 f"{u['_traj']} |")
+    hu = u["trajectory"]["hold_vs_fd_on_undetermined"]
+    lines += ["", "Trajectory FD: the re-solve is accurate to the solver's tolerance, so a 1e-4 step is noisy on the "
+              "larger problem and a 1e-3 step meets the curvature of the knot outputs on the smaller one; both are "
+              "shown. The outputs marked NaN depend on a direction in which the optimum is not unique: there the "
+              "re-solved planner follows no derivative (`free=\"hold\"` against FD on them: median relative "
+              f"difference {hu['median']:.2f}, max {hu['max']:.1f} on ur5)." if hu else ""]
     lines += ["", "## Cost (steady state, median of repeats; first call in brackets)", "",
               "| | small | ur5 |", "|---|---|---|"]
     for key, label in [("solve_s", "forward solve (`_solve_batch`)"),
@@ -332,19 +364,22 @@ def markdown(report) -> str:
                  f"{r['float32']['max_abs_diff_over_max_abs']:.1e}.")
     if "exact_ad" in r:
         e = r["exact_ad"]
-        lines.append(f"- Second derivatives by central differences against exact forward-over-reverse AD (small): "
-                     f"max relative difference H {e['max_rel_diff']['H']:.1e}, L_theta_x "
-                     f"{e['max_rel_diff']['L_theta_x']:.1e}, J {e['max_rel_diff']['J']:.1e}; trajectory gradient "
+        lines.append("- Second derivatives and output Jacobians by central differences against exact AD (small): "
+                     + ", ".join(f"{k} {v:.1e}" for k, v in e["max_rel_diff"].items())
+                     + " (max |difference| / max |exact| per matrix); trajectory gradient "
                      f"{e['trajectory_gradient_max_rel_diff']:.1e}. The exact program's first call took "
                      f"{e['first_call_s']:.0f} s (compilation).")
     d = r["descent"]
     lines += ["", "## Gradient descent on via-points (ur5 case)", "",
               f"{d['optimizer']}, {d['steps']} steps; every step certified by `tg.plan`: {d['all_certified']}; "
               f"sum of T* over the {len(d['history'][0]['T_certified'])} paths {d['T_sum_first']:.4f} s -> "
-              f"{d['T_sum_last']:.4f} s ({100 * d['decrease']:.1f}% lower, monotone: {d['monotone']}).", "",
-              "| step | T* certified (s) |", "|---:|---|"]
+              f"{d['T_sum_last']:.4f} s ({100 * d['decrease']:.1f}% lower, monotone: {d['monotone']}); "
+              f"{d['uncertified_gradients']} path-steps had an uncertified gradient (status not ok: the path went "
+              "back half way to its last certified point instead).", "",
+              "| step | T* certified (s) | gradient status |", "|---:|---|---|"]
     for h in d["history"]:
-        lines.append(f"| {h['step']} | {', '.join(f'{t:.4f}' for t in h['T_certified'])} |")
+        lines.append(f"| {h['step']} | {', '.join(f'{t:.4f}' for t in h['T_certified'])} | "
+                     f"{', '.join(h.get('gradient_status', []))} |")
     for c in (s, u):
         c.pop("_traj"), c.pop("_ratio")
     return "\n".join(lines) + "\n"
@@ -354,7 +389,11 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--exact-ad", action="store_true", help="compare with exact AD second derivatives (slow compile)")
     ap.add_argument("--steps", type=int, default=10)
+    ap.add_argument("--markdown-only", action="store_true", help="rewrite results/gradients.md from the json")
     args = ap.parse_args()
+    if args.markdown_only:
+        (RESULTS / "gradients.md").write_text(markdown(json.loads((RESULTS / "gradients.json").read_text())))
+        return
     t0 = time.time()
     report = {"date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M:%S"),
               "load": ", ".join(f"{x:.2f}" for x in os.getloadavg()), "argv": sys.argv[1:]}
@@ -363,12 +402,17 @@ def main():
     unconverged(report)
     float32(report)
     descent(report, args.steps)
+
+    def save():
+        report["runtime_s"] = time.time() - t0
+        RESULTS.mkdir(exist_ok=True)
+        (RESULTS / "gradients.json").write_text(json.dumps(report, indent=1))
+        (RESULTS / "gradients.md").write_text(markdown(report))
+
+    save()
     if args.exact_ad:
         exact_ad(report)
-    report["runtime_s"] = time.time() - t0
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "gradients.json").write_text(json.dumps(report, indent=1))
-    (RESULTS / "gradients.md").write_text(markdown(report))
+        save()
     print(markdown(report))
 
 

@@ -135,6 +135,22 @@ def test_vmap_of_grad_and_forward_mode_equal_batched_grad(arm, limits, paths, gr
     assert np.abs(np.asarray(J)[0, 1]).max() == 0 and np.abs(np.asarray(J)[1, 0]).max() == 0  # independent paths
 
 
+def test_float32_inputs_are_solved_in_float64(arm, limits, paths, grads):
+    """The contract's one-liner with x64 off: W is float32, the solve (as tg.plan's) runs in float64."""
+    W32 = jnp.asarray(paths, jnp.float32)
+    g = jax.grad(lambda W: jnp.sum(tg.plan(arm, limits, W, K).T))(W32)
+    assert g.dtype == jnp.float32
+    np.testing.assert_allclose(np.asarray(g), grads[0], rtol=1e-4, atol=1e-5)
+
+    def knot_times(W):
+        return jnp.sum(tg.plan(arm, limits, W, K).trajectory.t)
+
+    g32 = jax.grad(knot_times)(W32)
+    with jax.enable_x64(True):  # at the same (float32-rounded) waypoints: a re-solve moves at solver tolerance
+        g64 = jax.grad(knot_times)(jnp.asarray(np.asarray(W32), jnp.float64))
+    np.testing.assert_allclose(np.asarray(g32), np.asarray(g64), rtol=1e-3, atol=1e-4)
+
+
 def test_unconverged_solve_gives_nan_gradient_and_status(arm, limits, paths):
     """A waypoint outside the position limits: the solve cannot converge; its path's gradient is NaN."""
     bad = jax.tree_util.tree_map(np.array, limits)

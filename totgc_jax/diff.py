@@ -61,9 +61,11 @@ temperature) and whose KKT stationarity residual ``max|grad f + J^T lam| / max|g
 (``STATUS_NAMES``). Where complementarity is not strict (``weakly_active`` > 0: a constraint at its
 bound without multiplier) the value has a kink and the gradient is one of its one-sided derivatives.
 
-Precision: the solve runs in the dtype of W (use ``jax.enable_x64(True)`` for float64, as the tests
-do; a float32 gradient carries the float32 solve's error). Second derivatives of T* (the tangent
-G . dtheta has G held constant) are not provided: they would come out as zero.
+Precision: as ``tg.plan``, the solve runs in float64 by default (``dtype``) whatever W's dtype, where
+it runs eagerly (under ``grad``/``vjp``/``jacfwd``, or ``vmap`` over W); traced under ``jit`` it runs
+in W's dtype (enable ``jax.enable_x64`` there: a float32 solve reaches a KKT residual of ~1e-2, its
+gradient is then reported as not certified). Second derivatives of T* (the tangent G . dtheta has G
+held constant) are not provided: they would come out as zero.
 """
 from __future__ import annotations
 
@@ -227,16 +229,39 @@ def _kkt_point(layout, wrt_robot, sol, robot, limits, W):
     return diag, (G if wrt_robot else G + (None,))
 
 
-def _stage(grid: Grid, options: alm.ALMOptions, warm_start: bool, wrt_robot: bool, robot, limits, W):
-    """(Solution, Diagnostics, G) of paths W (B, N+1, n): the solve and its KKT point.
+def _cast(tree, dtype):
+    """Concrete float leaves to ``dtype`` (other leaves as they are); call inside the matching x64 context."""
+    def one(a):
+        a = np.asarray(a)
+        return jnp.asarray(a, dtype) if np.issubdtype(a.dtype, np.floating) else jnp.asarray(a)
+
+    return jax.tree_util.tree_map(one, tree)
+
+
+def _at_dtype(dtype, like, fn, *args):
+    """fn(*args) computed in ``dtype`` (concrete args cast to it), the result cast back to ``like``'s dtype."""
+    with jax.enable_x64(jnp.dtype(dtype) == jnp.float64):
+        hi = jax.device_get(fn(*_cast(args, dtype)))
+    return _cast(hi, like), hi
+
+
+def _stage(grid: Grid, options: alm.ALMOptions, warm_start: bool, wrt_robot: bool, dtype, robot, limits, W):
+    """((Solution, Diagnostics, G), the same in ``dtype`` or None) of paths W (B, N+1, n): the solve
+    and its KKT point.
 
     Inputs carry no gradient (the caller stops them). Called eagerly (concrete inputs: under
-    ``grad`` alone) it runs the same compiled ``planner._solve_batch`` as ``plan``; under ``vmap``
-    over W alone the mapped axis is folded into the batch axis, so ``vmap`` of a single-path solve
-    runs the programs compiled for a batch of that size, not second, nested programs.
+    ``grad`` alone) it runs in ``dtype`` (float64 by default, as ``plan``; the results are cast to
+    W's dtype) and the same compiled ``planner._solve_batch`` as ``plan``. Under ``vmap`` over W
+    alone the mapped axis is folded into the batch axis, so ``vmap`` of a single-path solve runs the
+    programs compiled for a batch of that size, not second, nested programs; traced (under ``jit``,
+    or ``vmap`` over a limit) the solve runs in W's dtype.
     """
     staged = _staged(grid, options, warm_start, wrt_robot)
-    return staged.run(robot, limits, W) if not is_traced(robot, limits, W) else staged(robot, limits, W)
+    if is_traced(robot, limits, W):
+        return staged(robot, limits, W), None
+    if dtype is None or jnp.dtype(dtype) == W.dtype:
+        return staged.run(robot, limits, W), None
+    return _at_dtype(dtype, W.dtype, staged.run, robot, limits, W)
 
 
 @functools.lru_cache(maxsize=None)
@@ -497,23 +522,41 @@ def _ift_vjp(layout, wrt_robot, free, sol: _Sol, fac: _Factor, W, limits, robot,
     return (gW, *shared) if wrt_robot else (gW, shared[0], None)
 
 
+def _hi(sol_hi, sol, W, limits, robot):
+    """True when the forward pass can run in the solve's dtype (sol_hi, concrete) rather than W's."""
+    return sol_hi is not None and not is_traced(sol, W, limits, robot)
+
+
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0, 1, 2, 3))
-def _trajectory(layout, wrt_robot, free, hessian, sol: _Sol, W, limits, robot):
-    """Knot outputs of a batch (t, q, qd, qdd, tau), with the implicit-function-theorem VJP."""
+def _trajectory(layout, wrt_robot, free, hessian, sol: _Sol, W, limits, robot, sol_hi):
+    """Knot outputs of a batch (t, q, qd, qdd, tau), with the implicit-function-theorem VJP.
+
+    sol_hi: the solution in the solve's dtype when it differs from W's (eager only), or None."""
+    if _hi(sol_hi, sol, W, limits, robot):
+        run = lambda s, W, limits, robot: _outputs_batch(layout, wrt_robot, s, W, limits, robot)
+        return _at_dtype(sol_hi.x.dtype, W.dtype, run, sol_hi, W, limits, robot)[0]
     return _outputs_batch(layout, wrt_robot, sol, W, limits, robot)
 
 
-def _trajectory_fwd(layout, wrt_robot, free, hessian, sol, W, limits, robot):
-    fac = _ift_factor(layout, wrt_robot, hessian, sol, W, limits, robot)
-    return _outputs_batch(layout, wrt_robot, sol, W, limits, robot), (sol, fac, W, limits, robot)
+def _trajectory_fwd(layout, wrt_robot, free, hessian, sol, W, limits, robot, sol_hi):
+    def run(s, W, limits, robot):
+        fac = _ift_factor(layout, wrt_robot, hessian, s, W, limits, robot)
+        return _outputs_batch(layout, wrt_robot, s, W, limits, robot), fac
+
+    if _hi(sol_hi, sol, W, limits, robot):
+        out, fac = _at_dtype(sol_hi.x.dtype, W.dtype, run, sol_hi, W, limits, robot)[0]
+    else:
+        out, fac = run(sol, W, limits, robot)
+    return out, (sol, fac, W, limits, robot, sol_hi)
 
 
 def _trajectory_bwd(layout, wrt_robot, free, hessian, res, y_bar):
-    sol, fac, W, limits, robot = res
+    sol, fac, W, limits, robot, sol_hi = res
     gW, gL, gR = _ift_vjp(layout, wrt_robot, free, sol, fac, W, limits, robot, y_bar)
     if gR is None:
         gR = jax.tree_util.tree_map(jnp.zeros_like, robot)
-    return jax.tree_util.tree_map(jnp.zeros_like, sol), gW, gL, gR
+    zeros = lambda t: jax.tree_util.tree_map(jnp.zeros_like, t)
+    return zeros(sol), gW, gL, gR, zeros(sol_hi)
 
 
 _trajectory.defvjp(_trajectory_fwd, _trajectory_bwd)
@@ -543,11 +586,12 @@ class DiffPlan:
     values): call ``plan`` outside the trace to certify a trajectory.
     """
 
-    def __init__(self, robot, limits, W, layout, solution, diagnostics, G, single):
+    def __init__(self, robot, limits, W, layout, solution, diagnostics, G, single, hi=None):
         self._robot, self._limits, self._W, self._layout = robot, limits, W, layout
         self.solution = solution  # planner.Solution (leading axis B), no gradient
         self.diagnostics = diagnostics  # Diagnostics (leading axis B)
         self._single = single
+        self._hi = hi  # (Solution, Diagnostics) in the solve's dtype when it is not W's, else None
         T = _attach(diagnostics.T, G, (W, limits, robot))
         self.T = T[0] if single else T
         self._trajectories = {}
@@ -568,9 +612,15 @@ class DiffPlan:
     def kkt_residual(self):
         return self._pick(self.diagnostics.kkt_residual)
 
-    def _sol(self) -> _Sol:
-        s = self.solution
-        return _Sol(s.x, s.d0, s.multipliers, s.temperature, (self.diagnostics.status == OK).astype(s.x.dtype))
+    def _sol(self, hi: bool = False):
+        if hi:
+            if self._hi is None:
+                return None
+            s, diag = self._hi
+            ok = (np.asarray(diag.status) == OK).astype(np.asarray(s.x).dtype)
+        else:
+            s, ok = self.solution, (self.diagnostics.status == OK).astype(self.solution.x.dtype)
+        return _Sol(s.x, s.d0, s.multipliers, s.temperature, ok)
 
     @property
     def trajectory(self) -> TracedTrajectory:
@@ -591,7 +641,7 @@ class DiffPlan:
             raise ValueError(f"hessian must be one of {HESSIAN_MODES}, got {hessian!r}")
         if (free, hessian) not in self._trajectories:
             out = _trajectory(self._layout, is_traced(self._robot), free, hessian, self._sol(), self._W,
-                              self._limits, self._robot)
+                              self._limits, self._robot, self._sol(hi=True))
             self._trajectories[free, hessian] = TracedTrajectory(*map(self._pick, out),
                                                                  self._layout.grid.waypoint_index)
         return self._trajectories[free, hessian]
@@ -599,7 +649,11 @@ class DiffPlan:
     def kkt_factor(self, hessian: str = "fd") -> _Factor:
         """The factorised active-set KKT system of every path (for inspection)."""
         W, limits, robot = lax.stop_gradient(self._W), _stop(self._limits), _stop(self._robot)
-        return _ift_factor(self._layout, False, hessian, _stop(self._sol()), W, limits, robot)
+        run = lambda s, W, limits, robot: _ift_factor(self._layout, False, hessian, s, W, limits, robot)
+        sol_hi = self._sol(hi=True)
+        if _hi(sol_hi, self._sol(), W, limits, robot):
+            return _at_dtype(sol_hi.x.dtype, W.dtype, run, sol_hi, W, limits, robot)[0]
+        return run(_stop(self._sol()), W, limits, robot)
 
     def free_directions(self):
         """Per path: directions of the decision vector along which the optimum is not unique (beyond
@@ -626,27 +680,33 @@ def _prepare(robot: Robot, limits: Limits, W, intervals_per_segment):
 
 
 def plan(robot: Robot, limits: Limits, W, intervals_per_segment: Union[int, Sequence[int]] = 10, *,
-         warm_start: bool = True, options: alm.ALMOptions = alm.ALMOptions()) -> DiffPlan:
+         warm_start: bool = True, options: alm.ALMOptions = alm.ALMOptions(), dtype=jnp.float64) -> DiffPlan:
     """Differentiable solve of one path (N+1, n) or a batch (B, N+1, n): a :class:`DiffPlan`.
 
     ``totgc_jax.plan`` calls this when W, a limit value or a robot parameter is a JAX tracer.
     Differentiable with respect to W, every array of ``limits`` and every array of ``robot``.
     The position limits and rest feasibility are not pre-checked here (they need concrete values):
-    an infeasible path shows as status ``not_converged``. The solve runs in the dtype of W
-    (``tg.plan``'s ``dtype``, ``chunk_size`` and ``progress`` do not apply under a trace).
+    an infeasible path shows as status ``not_converged``.
+
+    dtype: of the solve, float64 by default as for ``tg.plan``, whatever W's dtype (under
+    ``jax.grad`` with x64 off W is float32: the solve, its KKT point and the trajectory's KKT system
+    run in float64 and the results are cast to float32). Where the solve is itself traced (under
+    ``jit``, or ``vmap`` over a limit) it runs in W's dtype. ``tg.plan``'s ``chunk_size`` and
+    ``progress`` do not apply here.
     """
     Wb, single, grid = _prepare(robot, limits, W, intervals_per_segment)
     layout = nlp.Layout(grid, robot.n)
     wrt_robot = is_traced(robot)
-    sol, diag, G = _stage(grid, options, warm_start, wrt_robot, _stop(robot), _stop(limits), lax.stop_gradient(Wb))
-    return DiffPlan(robot, limits, Wb, layout, sol, diag, G, single)
+    (sol, diag, G), hi = _stage(grid, options, warm_start, wrt_robot, dtype, _stop(robot), _stop(limits),
+                                lax.stop_gradient(Wb))
+    return DiffPlan(robot, limits, Wb, layout, sol, diag, G, single, None if hi is None else hi[:2])
 
 
-def optimal_time(robot: Robot, limits: Limits, W, intervals_per_segment=10, *,
-                 warm_start: bool = True, options: alm.ALMOptions = alm.ALMOptions()):
+def optimal_time(robot: Robot, limits: Limits, W, intervals_per_segment=10, *, warm_start: bool = True,
+                 options: alm.ALMOptions = alm.ALMOptions(), dtype=jnp.float64):
     """T* (s) of path W (N+1, n) -> scalar, or a batch (B, N+1, n) -> (B,); differentiable (NaN
     gradient where the solve is not certified, see :func:`plan` and ``DiffPlan.status``)."""
-    return plan(robot, limits, W, intervals_per_segment, warm_start=warm_start, options=options).T
+    return plan(robot, limits, W, intervals_per_segment, warm_start=warm_start, options=options, dtype=dtype).T
 
 
 class DiffSolution(NamedTuple):
@@ -664,9 +724,10 @@ class DiffSolution(NamedTuple):
 
 
 def solve_differentiable(robot: Robot, limits: Limits, W, intervals_per_segment=10, *, free: str = "nan",
-                         warm_start: bool = True, options: alm.ALMOptions = alm.ALMOptions()) -> DiffSolution:
+                         warm_start: bool = True, options: alm.ALMOptions = alm.ALMOptions(),
+                         dtype=jnp.float64) -> DiffSolution:
     """T* and the knot trajectory (t, q, qd, qdd, tau), all differentiable, with the status per path."""
-    p = plan(robot, limits, W, intervals_per_segment, warm_start=warm_start, options=options)
+    p = plan(robot, limits, W, intervals_per_segment, warm_start=warm_start, options=options, dtype=dtype)
     tr = p.get_trajectory(free)
     diag = jax.tree_util.tree_map(p._pick, p.diagnostics)
     return DiffSolution(p.T, tr.t, tr.q, tr.qd, tr.qdd, tr.tau, p.status, p.converged, diag)

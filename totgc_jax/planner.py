@@ -301,7 +301,7 @@ def plan(
     the reason.
     """
     if _diff.is_traced(robot, limits, W):  # under jax.grad / jit / vmap: implicit differentiation (diff.py)
-        return _diff.plan(robot, limits, W, intervals_per_segment, warm_start=warm_start, options=options)
+        return _diff.plan(robot, limits, W, intervals_per_segment, warm_start=warm_start, options=options, dtype=dtype)
     limits.validate(robot)
     W = _validate_waypoints(robot, W)
     single = W.ndim == 2
