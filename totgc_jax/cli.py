@@ -211,6 +211,35 @@ class CompileTimer:
                 self.seconds += duration
 
 
+def _timed(fn, *args, **kwargs):
+    """(fn(*args, **kwargs), seconds it took)."""
+    t0 = time.perf_counter()
+    return fn(*args, **kwargs), time.perf_counter() - t0
+
+
+def _in_thread(fn, *args, **kwargs):
+    """Run fn(*args, **kwargs) in a daemon thread; returns a function that waits for it and gives
+    (its result, seconds) or raises its exception."""
+    out = {}
+
+    def run():
+        try:
+            out["result"] = _timed(fn, *args, **kwargs)
+        except BaseException as e:  # re-raised in the caller's thread
+            out["error"] = e
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+
+    def result():
+        thread.join()
+        if "error" in out:
+            raise out["error"]
+        return out["result"]
+
+    return result
+
+
 def _report(result) -> str:
     line = f"T = {result.T:.4f} s, status {result.status}"
     if result.time_scale > 1.0:
@@ -345,11 +374,10 @@ def _demo(args, timer) -> int:
           f"TOTG-C with {K} intervals per segment{', peak-only warm start' if args.warm_start else ''}; "
           f"limits: {args.limits or 'built-in ' + DEMO_LIMITS}")
 
-    # TOPP-RA (Pinocchio dynamics, no planner compile) runs beside the TOTG-C compile and solves
-    baseline: dict = {}
-
+    # TOPP-RA (NumPy and Pinocchio, nothing compiled) and the peak-only plan run in threads beside the TOTG-C
+    # plan: both plans wait for the one compilation of the solver, then solve at the same time
     def run_toppra():
-        t0 = time.perf_counter()
+        baseline = {}
         for key, fn in (("full", plan_toppra), ("reduced", reduced_peak_toppra)):
             try:
                 baseline[key] = fn(robot, limits, W)
@@ -359,17 +387,13 @@ def _demo(args, timer) -> int:
                 baseline[key] = f"{e} (pip install toppra)"
             except Exception as e:  # reported, never a traceback from a thread
                 baseline[key] = f"{type(e).__name__}: {e}"
-        baseline["seconds"] = time.perf_counter() - t0
+        return baseline
 
-    worker = threading.Thread(target=run_toppra, daemon=True)
-    worker.start()
-    t0 = time.perf_counter()
-    full = tg.plan(robot, limits, W, K, warm_start=args.warm_start)
-    t_full = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    peak = tg.plan(robot, peak_limits_same_shape(limits), W, K, warm_start=args.warm_start)
-    t_peak = time.perf_counter() - t0
-    worker.join()
+    toppra_result = _in_thread(run_toppra)
+    peak_result = _in_thread(tg.plan, robot, peak_limits_same_shape(limits), W, K, warm_start=args.warm_start)
+    full, t_full = _timed(tg.plan, robot, limits, W, K, warm_start=args.warm_start)
+    peak, t_peak = peak_result()
+    baseline, t_toppra = toppra_result()
     if full.trajectory is None or peak.trajectory is None:
         raise InputError(f"infeasible: {full.reason or peak.reason}")
 
@@ -416,9 +440,9 @@ def _demo(args, timer) -> int:
     print(f"\nwrote {out}/: {', '.join(files)}, totgc.json (ROS JointTrajectory at {args.rate:g} Hz), "
           f"comparison.png, tables.txt")
     print(f"{total:.1f} s in all; compilation (tracing, XLA or loading from the cache "
-          f"{jax.config.jax_compilation_cache_dir}) {timer.seconds:.1f} s summed over both threads; the two TOTG-C "
-          f"plans {t_full:.1f} s + {t_peak:.1f} s (the first includes the solver's compilation), TOPP-RA "
-          f"{baseline.get('seconds', float('nan')):.1f} s beside them")
+          f"{jax.config.jax_compilation_cache_dir}) {timer.seconds:.1f} s summed over the threads; the two TOTG-C "
+          f"plans side by side {t_full:.1f} s and {t_peak:.1f} s (both include the solver's one compilation), "
+          f"TOPP-RA {t_toppra:.1f} s beside them")
     return EXIT_OK
 
 

@@ -18,10 +18,9 @@ import os
 from typing import Mapping, Optional, Union
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from .robot.dynamics import gravity
+from .robot.dynamics import inverse_dynamics64
 from .robot.model import Robot
 
 WHOLE = "whole"
@@ -327,8 +326,7 @@ def check_rest_feasible(robot: Robot, limits: Limits, q) -> None:
     bad = np.argwhere(~np.isfinite(q))
     if bad.size:
         raise LimitsError(f"rest pose {bad[0][0]} is not finite at {_joint(bad[0][1], robot)}: {q[tuple(bad[0])]}")
-    with jax.enable_x64(True):
-        g = np.abs(np.asarray(gravity(robot, jnp.asarray(q, dtype=jnp.float64))))
+    g = np.abs(inverse_dynamics64(robot, q, 0.0, 0.0))
     bounds = [("torque peak", limits.torque_peak)] + [
         (_rms_label("torque", k), a) for k, a in limits.torque_rms.items() if k != WHOLE
     ]

@@ -2,8 +2,8 @@
 
 On interval k = [t_k, t_{k+1}] the acceleration ``qdd[k]`` is constant, so q is
 quadratic and qd linear inside it; before 0 and after T the robot rests at the
-start and end pose. Everything here is plain NumPy float64; torques come from
-the robot's JAX inverse dynamics evaluated in a float64 context.
+start and end pose. Everything here is plain NumPy float64, torques included
+(the robot's Newton-Euler code run on NumPy arrays, ``robot.dynamics.inverse_dynamics64``).
 """
 from __future__ import annotations
 
@@ -13,11 +13,10 @@ import os
 from pathlib import Path
 from typing import Optional, Union
 
-import jax
 import numpy as np
 
 from .robot import Robot
-from .robot.dynamics import inverse_dynamics
+from .robot.dynamics import inverse_dynamics64
 
 _ARRAYS = ("t", "q", "qd", "qdd", "tau", "waypoint_index")
 #: file formats of :meth:`Trajectory.save`: knots (npz), or samples at a rate plus the knots (csv, json)
@@ -25,23 +24,6 @@ FORMATS = ("npz", "csv", "json")
 #: sampling rate of the csv and json exports when none is given, Hz
 DEFAULT_RATE_HZ = 100.0
 _KNOTS_KEY = "totgc_knots"  # json: the exact knots beside the ROS fields; csv: a '# knots:' comment line
-_inverse_dynamics = jax.jit(inverse_dynamics)
-
-
-def inverse_dynamics64(robot: Robot, q, qd, qdd) -> np.ndarray:
-    """Joint torques (..., n) in N m, computed in float64 (q, qd, qdd broadcast to (..., n)).
-
-    The batch is flattened and zero-padded to a power of two (at least 64), so that one jit
-    compilation serves all calls of similar sizes.
-    """
-    args = np.broadcast_arrays(*[np.asarray(x, dtype=np.float64) for x in (q, qd, qdd)])
-    shape = args[0].shape
-    flat = [x.reshape(-1, shape[-1]) for x in args]
-    size = max(64, 1 << max(len(flat[0]) - 1, 0).bit_length())
-    padded = [np.pad(x, ((0, size - len(x)), (0, 0))) for x in flat]
-    with jax.enable_x64(True):
-        tau = np.asarray(_inverse_dynamics(robot, *padded), dtype=np.float64)
-    return tau[: len(flat[0])].reshape(shape)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -176,6 +176,15 @@ def test_dynamics_match_pinocchio(case, dtype):
     assert max(errs.values()) <= TOL[dtype], errs
 
 
+def test_numpy_dynamics_match_pinocchio(case):
+    """inverse_dynamics64 (the same Newton-Euler code on NumPy arrays) against the Pinocchio reference."""
+    tau = dyn.inverse_dynamics64(case.robot, case.q, case.qd, case.qdd)
+    assert tau.dtype == np.float64 and tau.shape == case.q.shape
+    assert rel_err(tau, case.tau) <= TOL["float64"]
+    g = dyn.inverse_dynamics64(case.robot, case.q[0], 0.0, 0.0)  # broadcasting, one pose
+    assert g.shape == (case.robot.n,) and rel_err(g[None], case.g[:1]) <= TOL["float64"]
+
+
 def test_derivatives_match_pinocchio(case):
     """jacfwd of RNEA wrt (q, qd, qdd) against computeRNEADerivatives (M symmetrised)."""
     model, data = case.model, case.model.createData()
@@ -286,6 +295,7 @@ def test_mixed_joints_match_pinocchio(tmp_path):
         tau = dyn.inverse_dynamics(robot, c.q, c.qd, c.qdd)
         poses = jax.jit(our_poses, static_argnums=2)(robot, c.q, ("tip",))
         assert rel_err(tau, c.tau) <= 1e-10
+        assert rel_err(dyn.inverse_dynamics64(robot, c.q, c.qd, c.qdd), c.tau) <= 1e-10
         assert max(float(np.abs(a - b).max()) for a, b in zip(poses, ref)) <= 1e-10
 
 

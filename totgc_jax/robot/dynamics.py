@@ -5,6 +5,11 @@ batch shape ``(..., n)``, compute in the dtype of their inputs (float32 or
 float64) and are vmap- and grad-able. The joint loops are unrolled at trace time
 (a handful of joints): measured faster to differentiate than a lax.scan. Conventions are Pinocchio's: joint frames, spatial quantities
 expressed in the local joint frame, ``tau = rnea(q, qd, qdd)``.
+
+The same Newton-Euler code runs on NumPy arrays in :func:`inverse_dynamics64`, the float64
+torque of the certifier, of trajectories and of the rest checks: nothing to compile (3-4 s of
+CPU per batch shape on a 2-core CPU), at about twice the compiled function's run time (UR5,
+17,408 states: 77 ms against 37 ms).
 """
 from __future__ import annotations
 
@@ -13,43 +18,44 @@ from typing import Union
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .model import PRISMATIC, Robot
 
 
-def _mv(R, v):
-    """R @ v for (..., 3, 3) x (..., 3)."""
-    return jnp.einsum("...ij,...j->...i", R, v)
+def _mv(xp, R, v):
+    """R @ v for (..., 3, 3) x (..., 3); xp: the array module (jax.numpy or numpy)."""
+    return xp.einsum("...ij,...j->...i", R, v)
 
 
-def _mtv(R, v):
+def _mtv(xp, R, v):
     """R.T @ v for (..., 3, 3) x (..., 3)."""
-    return jnp.einsum("...ji,...j->...i", R, v)
+    return xp.einsum("...ji,...j->...i", R, v)
 
 
-def _axis_rotation(axis, angle):
+def _axis_rotation(xp, axis, angle):
     """Rotation matrix about unit ``axis`` (3,) by ``angle`` (...,) (Rodrigues)."""
-    c, s = jnp.cos(angle)[..., None, None], jnp.sin(angle)[..., None, None]
+    c, s = xp.cos(angle)[..., None, None], xp.sin(angle)[..., None, None]
     x, y, z = axis
-    K = jnp.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]], dtype=axis.dtype)
-    return jnp.eye(3, dtype=axis.dtype) * c + s * K + (1.0 - c) * jnp.outer(axis, axis)
+    K = xp.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]], dtype=axis.dtype)
+    return xp.eye(3, dtype=axis.dtype) * c + s * K + (1.0 - c) * xp.outer(axis, axis)
 
 
-def _joint_transforms(robot: Robot, q):
+def _joint_transforms(xp, robot: Robot, q):
     """Per joint: pose (R, p) of joint i's frame in its parent's frame at configuration q."""
     dt = q.dtype
     out = []
     for i, kind in enumerate(robot.joint_types):
-        R0 = jnp.asarray(robot.placement_R[i], dt)
-        p0 = jnp.asarray(robot.placement_p[i], dt)
-        a = jnp.asarray(robot.axis[i], dt)
+        R0 = xp.asarray(robot.placement_R[i], dt)
+        p0 = xp.asarray(robot.placement_p[i], dt)
+        a = xp.asarray(robot.axis[i], dt)
         qi = q[..., i]
         if kind == PRISMATIC:
-            R = jnp.broadcast_to(R0, qi.shape + (3, 3))
-            p = p0 + _mv(R0, a * qi[..., None])
+            R = xp.broadcast_to(R0, qi.shape + (3, 3))
+            p = p0 + _mv(xp, R0, a * qi[..., None])
         else:
-            R = R0 @ _axis_rotation(a, qi)
-            p = jnp.broadcast_to(p0, qi.shape + (3,))
+            R = R0 @ _axis_rotation(xp, a, qi)
+            p = xp.broadcast_to(p0, qi.shape + (3,))
         out.append((R, p))
     return out
 
@@ -71,59 +77,71 @@ def inverse_dynamics(robot: Robot, q, qd, qdd, gravity: bool = True):
     q (rad), qd (rad/s), qdd (rad/s^2) broadcast to (..., n). ``gravity=False``
     drops the gravity term (then ``tau = M qdd + C qd``).
     """
-    q, qd, qdd = _check(robot, q, qd, qdd)
+    return _rnea(jnp, robot, *_check(robot, q, qd, qdd), gravity)
+
+
+def inverse_dynamics64(robot: Robot, q, qd, qdd) -> np.ndarray:
+    """:func:`inverse_dynamics` in float64 NumPy (..., n), N m: the same algorithm, nothing compiled."""
+    q, qd, qdd = np.broadcast_arrays(*[np.asarray(x, dtype=np.float64) for x in (q, qd, qdd)])
+    if q.shape[-1:] != (robot.n,):
+        raise ValueError(f"expected joint arrays of shape (..., {robot.n}) for {robot.name}, got {q.shape}")
+    return _rnea(np, robot, q, qd, qdd, True)
+
+
+def _rnea(xp, robot: Robot, q, qd, qdd, gravity: bool):
+    """Newton-Euler on arrays of module xp (jax.numpy or numpy) of one dtype, broadcast to (..., n)."""
     dt = q.dtype
     batch = q.shape[:-1]
-    zero = jnp.zeros(batch + (3,), dt)
-    g = jnp.asarray(robot.gravity_vector, dt) if gravity else jnp.zeros(3, dt)
-    X = _joint_transforms(robot, q)
+    zero = xp.zeros(batch + (3,), dt)
+    g = xp.asarray(robot.gravity_vector, dt) if gravity else xp.zeros(3, dt)
+    X = _joint_transforms(xp, robot, q)
     n = robot.n
     w, v, dw, dv, f, t = [None] * n, [None] * n, [None] * n, [None] * n, [None] * n, [None] * n
     for i in range(n):
         R, p = X[i]
         par = robot.parents[i]
         if par < 0:  # base: at rest, accelerating upwards at -g (gravity trick)
-            wp, vp, dwp, dvp = zero, zero, zero, jnp.broadcast_to(-g, batch + (3,))
+            wp, vp, dwp, dvp = zero, zero, zero, xp.broadcast_to(-g, batch + (3,))
         else:
             wp, vp, dwp, dvp = w[par], v[par], dw[par], dv[par]
         # motion of the parent expressed in joint i's frame
-        wi = _mtv(R, wp)
-        vi = _mtv(R, vp + jnp.cross(wp, p))
-        dwi = _mtv(R, dwp)
-        dvi = _mtv(R, dvp + jnp.cross(dwp, p))
-        a = jnp.asarray(robot.axis[i], dt)
+        wi = _mtv(xp, R, wp)
+        vi = _mtv(xp, R, vp + xp.cross(wp, p))
+        dwi = _mtv(xp, R, dwp)
+        dvi = _mtv(xp, R, dvp + xp.cross(dwp, p))
+        a = xp.asarray(robot.axis[i], dt)
         qdi, qddi = qd[..., i : i + 1], qdd[..., i : i + 1]
         if robot.joint_types[i] == PRISMATIC:
             # S = (0, a): v += a qd; a += a qdd + w x a qd
-            dvi = dvi + a * qddi + jnp.cross(wi, a * qdi)
+            dvi = dvi + a * qddi + xp.cross(wi, a * qdi)
             vi = vi + a * qdi
         else:
             # S = (a, 0): w += a qd; motion cross product v x S qd
-            dwi = dwi + a * qddi + jnp.cross(wi, a * qdi)
-            dvi = dvi + jnp.cross(vi, a * qdi)
+            dwi = dwi + a * qddi + xp.cross(wi, a * qdi)
+            dvi = dvi + xp.cross(vi, a * qdi)
             wi = wi + a * qdi
         w[i], v[i], dw[i], dv[i] = wi, vi, dwi, dvi
         # body force f = I a + v x* I v, with I the spatial inertia at the joint origin
-        m = jnp.asarray(robot.mass[i], dt)
-        c = jnp.asarray(robot.com[i], dt)
-        Ic = jnp.asarray(robot.inertia[i], dt)
-        h_lin = m * (vi + jnp.cross(wi, c))
-        h_ang = _mv(Ic, wi) + jnp.cross(c, h_lin)
-        a_lin = m * (dvi + jnp.cross(dwi, c))
-        a_ang = _mv(Ic, dwi) + jnp.cross(c, a_lin)
-        f[i] = a_lin + jnp.cross(wi, h_lin)
-        t[i] = a_ang + jnp.cross(wi, h_ang) + jnp.cross(vi, h_lin)
+        m = xp.asarray(robot.mass[i], dt)
+        c = xp.asarray(robot.com[i], dt)
+        Ic = xp.asarray(robot.inertia[i], dt)
+        h_lin = m * (vi + xp.cross(wi, c))
+        h_ang = _mv(xp, Ic, wi) + xp.cross(c, h_lin)
+        a_lin = m * (dvi + xp.cross(dwi, c))
+        a_ang = _mv(xp, Ic, dwi) + xp.cross(c, a_lin)
+        f[i] = a_lin + xp.cross(wi, h_lin)
+        t[i] = a_ang + xp.cross(wi, h_ang) + xp.cross(vi, h_lin)
     tau = [None] * n
     for i in reversed(range(n)):
-        a = jnp.asarray(robot.axis[i], dt)
-        tau[i] = jnp.sum((f[i] if robot.joint_types[i] == PRISMATIC else t[i]) * a, axis=-1)
+        a = xp.asarray(robot.axis[i], dt)
+        tau[i] = xp.sum((f[i] if robot.joint_types[i] == PRISMATIC else t[i]) * a, axis=-1)
         par = robot.parents[i]
         if par >= 0:
             R, p = X[i]
-            fp = _mv(R, f[i])
+            fp = _mv(xp, R, f[i])
             f[par] = f[par] + fp
-            t[par] = t[par] + _mv(R, t[i]) + jnp.cross(p, fp)
-    return jnp.stack(tau, axis=-1)
+            t[par] = t[par] + _mv(xp, R, t[i]) + xp.cross(p, fp)
+    return xp.stack(tau, axis=-1)
 
 
 @jax.jit
@@ -152,7 +170,7 @@ def mass_matrix(robot: Robot, q):
 def joint_poses(robot: Robot, q):
     """World pose of every joint frame: rotations (..., n, 3, 3), positions (..., n, 3)."""
     (q,) = _check(robot, q)
-    X = _joint_transforms(robot, q)
+    X = _joint_transforms(jnp, robot, q)
     Rs, ps = [], []
     for i, (R, p) in enumerate(X):
         par = robot.parents[i]
@@ -161,7 +179,7 @@ def joint_poses(robot: Robot, q):
             ps.append(p)
         else:
             Rs.append(Rs[par] @ R)
-            ps.append(ps[par] + _mv(Rs[par], p))
+            ps.append(ps[par] + _mv(jnp, Rs[par], p))
     return jnp.stack(Rs, axis=-3), jnp.stack(ps, axis=-2)
 
 
@@ -186,4 +204,4 @@ def forward_kinematics(robot: Robot, q, frame: Union[str, int]):
         shape = q.shape[:-1]
         return jnp.broadcast_to(pf, shape + (3,)), jnp.broadcast_to(Rf, shape + (3, 3))
     Rj, pj = Rs[..., j, :, :], ps[..., j, :]
-    return pj + _mv(Rj, pf), Rj @ Rf
+    return pj + _mv(jnp, Rj, pf), Rj @ Rf
