@@ -7,9 +7,10 @@ import pytest
 
 pytest.importorskip("casadi")
 
+from totgc_jax.baselines import ipopt
 from totgc_jax.baselines.ipopt import (
     _band_starts,
-    _bands_hold,
+    _outside_bands,
     initial_guess,
     rollout,
     segment_intervals,
@@ -103,21 +104,40 @@ def test_window_band_check():
     b = np.linspace(0.0, 2.0, 41)  # 40 cells of 0.05 s
     starts = _band_starts(b, 0.5, 5)
     assert starts.shape == (320,) and starts.min() == 0 and starts.max() == 35  # 2 edges per node
-    assert _bands_hold(b, 0.5, starts, 5)
-    assert _bands_hold(b * 1.04, 0.5, starts, 5)  # edges moved by < 1 cell
-    assert not _bands_hold(b * 1.3, 0.5, starts, 5)  # edges left their bands
-    assert _bands_hold(b * 1.3, 0.5, np.zeros(320, int), 40)  # all cells always hold
+    assert not _outside_bands(b, 0.5, starts, 5).any()
+    assert not _outside_bands(b * 1.04, 0.5, starts, 5).any()  # edges moved by < 1 cell
+    assert _outside_bands(b * 1.3, 0.5, starts, 5).any()  # edges left their bands
+    assert not _outside_bands(b * 1.3, 0.5, np.zeros(320, int), 40).any()  # all cells: never outside
+    assert _outside_bands(b * 1.3, 0.5, starts[:10], 5, np.arange(10)).shape == (10,)  # only the given edges
 
 
 def test_window_bands_match_all_cells(robot):
-    """Narrow window bands (re-centred until every edge settles) give the all-cell model's optimum."""
+    """Narrow window bands (re-centred while an active row has left its band) give the all-cell optimum."""
     limits = Limits.default(robot, torque_rms={"0.5": [0.05, 1, 1, 1, 1, 1]})
     W = PATHS["reach"]
     full = solve_ipopt(robot, limits, W, intervals_per_segment=4, window_band=None)
-    # from the cold start the edges travel far: bands of 3 cells get re-centred
+    # from the cold start the edges travel far from their first bands of 3 cells
     narrow = solve_ipopt(robot, limits, W, intervals_per_segment=4, window_band=1, warm_start=False)
     assert full.success and narrow.success, (full.ipopt_status, narrow.ipopt_status)
-    assert full.rounds == 1
     assert narrow.T == pytest.approx(full.T, rel=1e-6)
     # the window binds (within the model's discretisation error, seen by the finer certifier)
     assert certify(robot, limits, W, narrow.trajectory).ratios["torque rms 0.5s"][0] > 0.99
+
+
+def test_window_rows_added_when_violated(robot, monkeypatch):
+    """A binding window left out of the first NLP joins it after the solve: the same optimum."""
+    limits = Limits.default(robot, torque_rms={"2.0": [0.03, 1, 1, 1, 1, 1]})
+    W = PATHS["reach"]
+    screened = solve_ipopt(robot, limits, W, intervals_per_segment=4, warm_start=False)
+    screen, calls = ipopt._NLP.screen, []
+
+    def late(nlp, x):  # the first screening (at the start point) leaves every window out
+        calls.append(x)
+        if len(calls) > 1:
+            screen(nlp, x)
+
+    monkeypatch.setattr(ipopt._NLP, "screen", late)
+    joined = solve_ipopt(robot, limits, W, intervals_per_segment=4, warm_start=False)
+    assert screened.success and joined.success, (screened.ipopt_status, joined.ipopt_status)
+    assert joined.rounds > 1
+    assert joined.T == pytest.approx(screened.T, rel=1e-6)
