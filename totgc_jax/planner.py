@@ -138,9 +138,16 @@ class Solution(NamedTuple):
     inner_iterations: jax.Array
 
 
-@functools.partial(jax.jit, static_argnames=("grid", "opts", "warm_start"))
-def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start: bool) -> Solution:
-    """Batched solve of the full problem (peak-only warm start): W (B, N+1, n) -> Solution."""
+@functools.partial(jax.jit, static_argnames=("grid", "opts", "warm_start", "mesh"))
+def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start: bool,
+                 mesh: Optional[jax.sharding.Mesh] = None) -> Solution:
+    """Batched solve of the full problem (peak-only warm start): W (B, N+1, n) -> Solution.
+
+    The paths are solved together (``vmap``) on an accelerator and one after the other
+    (``lax.map``) on a CPU: together, every path steps until the slowest has converged and the
+    batch's arrays outgrow the CPU's caches (benchmarks/profile_eval.py). With ``mesh`` (one
+    axis, "paths") every device solves its share of the paths (B a multiple of its size).
+    """
 
     def run(layout, lim, Wp, d0, x0):
         f = lambda x: nlp.objective(layout, x, Wp, d0, lim)
@@ -163,7 +170,13 @@ def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start:
         return Solution(r.x, d0, r.multipliers, r.temperature, r.converged, r.violation,
                         r.outer_iterations, r.inner_iterations)
 
-    return jax.vmap(one)(W)
+    def solve(W):
+        return jax.lax.map(one, W) if jax.default_backend() == "cpu" else jax.vmap(one)(W)
+
+    if mesh is None:
+        return solve(W)
+    paths = jax.sharding.PartitionSpec("paths")
+    return jax.shard_map(solve, mesh=mesh, in_specs=paths, out_specs=paths, check_vma=False)(W)
 
 
 _decode = jax.jit(nlp.decode, static_argnums=0)
@@ -209,12 +222,9 @@ def _solve_padded(robot, limits, W, grid, options, warm_start, dtype, size: int)
     devices = jax.local_devices()
     size = -(-size // len(devices)) * len(devices)  # a multiple of the device count
     Wp = np.concatenate([W, np.repeat(W[:1], size - b, axis=0)]) if size > b else W
+    mesh = jax.sharding.Mesh(np.array(devices), ("paths",)) if len(devices) > 1 else None
     with jax.enable_x64(dtype == jnp.float64):
-        Wj = jnp.asarray(Wp, dtype)
-        if len(devices) > 1:
-            mesh = jax.sharding.Mesh(np.array(devices), ("paths",))
-            Wj = jax.device_put(Wj, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("paths")))
-        sol = jax.device_get(_solve_batch(robot, limits, Wj, grid, options, warm_start))
+        sol = jax.device_get(_solve_batch(robot, limits, jnp.asarray(Wp, dtype), grid, options, warm_start, mesh))
     return jax.tree_util.tree_map(lambda a: a[:b], sol)
 
 

@@ -67,75 +67,83 @@ def _softclip(x, length, tau):
     return tau * (jax.nn.softplus(x / tau) - jax.nn.softplus((x - length) / tau))
 
 
+def _partial_integrals(A, theta):
+    """sum_p A[..., p, :] theta^(p+1) (Horner): the integral of x^2 over the first fraction theta (...)
+    of cells with power coefficients A (..., 5, n)."""
+    out = A[..., 4, :]
+    for p in range(3, -1, -1):
+        out = out * theta[..., None] + A[..., p, :]
+    return out * theta[..., None]
+
+
 def window_mean_squares(h, f_cells, rest_start, rest_end, w, temperature):
     """Mean of x^2 over the windows of length w that start or end at a node.
 
-    h (M,) interval lengths; f_cells (2M, 5, n) x^2 at the nodes of every cell;
-    rest_start / rest_end (n,) the value of x at rest before 0 and after T. Returns
-    (2 (8M+1), n): windows starting at each of the 8M+1 nodes, then those ending there.
-    The integral up to a free window edge t sums, over the cells around t, the
-    integral of each cell's 5-node interpolant of x^2 over its smoothed overlap with
-    [., t] (temperature x the mean cell length; temperature 0 gives the exact overlap).
+    h (M,) interval lengths; f_cells (2M, 5, n) x^2 at the nodes of every cell (n signals:
+    joints, or the joints of several quantities side by side); rest_start / rest_end (n,) the
+    value of x at rest before 0 and after T. Returns (2 (8M+1), n): windows starting at each of
+    the 8M+1 nodes, then those ending there. The integral up to a free window edge t sums, over
+    the cells around t, the integral of each cell's 5-node interpolant of x^2 over its smoothed
+    overlap with [., t] (temperature x the mean cell length; temperature 0 gives the exact overlap).
     """
     dt = h.dtype
     n = f_cells.shape[-1]
     L = jnp.repeat(0.5 * h, 2)  # (2M,) cell lengths
     T = jnp.sum(h)
-    # rest cells of length w + T before 0 and after T make every edge in [-w, T + w] interior
+    # rest cells of length w + T before 0 and after T make every edge in [-w, T + w] interior;
+    # _BAND empty cells (unit length, no integral) beyond them keep every band of cells in range
     pad = w + T
-    L_ext = jnp.concatenate([pad[None], L, pad[None]])
-    f_ext = jnp.concatenate([jnp.broadcast_to(rest_start**2, (1, 5, n)), f_cells,
-                             jnp.broadcast_to(rest_end**2, (1, 5, n))])
-    I_ext = jnp.einsum("cjn,j->cn", f_ext, jnp.asarray(_BOOLE, dt)) * L_ext[:, None]
-    b_ext = jnp.concatenate([jnp.zeros(1, dt), jnp.cumsum(L_ext)]) - pad  # boundaries, b_ext[1] = 0
-    F_ext = jnp.concatenate([jnp.zeros((1, n), dt), jnp.cumsum(I_ext, axis=0)])
+    empty_L, empty_f = jnp.ones(_BAND, dt), jnp.zeros((_BAND, 5, n), dt)
+    L_ext = jnp.concatenate([empty_L, pad[None], L, pad[None], empty_L])
+    f_ext = jnp.concatenate([empty_f, jnp.broadcast_to(rest_start**2, (1, 5, n)), f_cells,
+                             jnp.broadcast_to(rest_end**2, (1, 5, n)), empty_f])
+    # integral over the first fraction theta of cell c: sum_p A[c, p] theta^(p+1)
+    A = jnp.einsum("kp,ckn->cpn", jnp.asarray(PARTIAL_CELL[:, 1:], dt), f_ext) * L_ext[:, None, None]
+    b_ext = jnp.concatenate([jnp.zeros(1, dt), jnp.cumsum(L_ext)]) - (pad + _BAND)  # boundaries, 0 at the motion's
+    F_ext = jnp.concatenate([jnp.zeros((1, n), dt), jnp.cumsum(jnp.sum(A, axis=1), axis=0)])  # cumulative there
     tau = jnp.maximum(temperature, 1e-12) * T / L.shape[0]
-    coeffs = jnp.asarray(PARTIAL_CELL, dt)  # (5, 6)
-
-    def weights(theta):  # (...,) overlap fractions -> (..., 5) partial-cell weights, Horner in theta
-        out = jnp.zeros(theta.shape + (5,), dt)
-        for p in range(5, 0, -1):
-            out = (out + coeffs[:, p]) * theta[..., None]
-        return out
-
-    # the nodes: times (8M+1,) and exact cumulative integrals (8M+1, n)
+    # the nodes (4 per cell of the motion, and T): times and exact cumulative integrals (8M+1, n)
+    motion = slice(_BAND + 1, _BAND + 1 + L.shape[0])
     quarter = jnp.arange(4, dtype=dt) / 4.0
-    t_nodes = jnp.append((b_ext[1:-2, None] + quarter * L[:, None]).ravel(), T)
-    F_nodes = F_ext[1:-2, None] + L[:, None, None] * jnp.einsum("kj,cjn->ckn", weights(quarter), f_cells)
-    F_nodes = jnp.concatenate([F_nodes.reshape(-1, n), F_ext[-2][None]])
-
-    def F_at(t):  # (Q,) times -> (Q, n) cumulative integral
-        j = jnp.clip(jnp.searchsorted(b_ext, t) - 1, 0, L_ext.shape[0] - 1)
-        band = jnp.clip(j[:, None] + jnp.arange(-_BAND, _BAND + 1), 0, L_ext.shape[0] - 1)  # (Q, 2B+1)
-        first = band[:, 0]
-        unique = jnp.concatenate([jnp.ones_like(band[:, :1], bool), band[:, 1:] != band[:, :-1]], axis=1)
-        Lb = L_ext[band]
-        theta = _softclip(t[:, None] - b_ext[band], Lb, tau) / Lb * unique  # (Q, 2B+1) overlap fraction
-        return F_ext[first] + jnp.einsum("qb,qbj,qbjn->qn", Lb, weights(theta), f_ext[band])
-
-    F_after = F_at(t_nodes + w)
-    F_before = F_at(t_nodes - w)
-    return jnp.concatenate([F_after - F_nodes, F_nodes - F_before]) / w
+    t_nodes = jnp.append((b_ext[motion, None] + quarter * L[:, None]).ravel(), T)
+    F_nodes = F_ext[motion, None] + _partial_integrals(A[motion, None], jnp.broadcast_to(quarter, (L.shape[0], 4)))
+    F_nodes = jnp.concatenate([F_nodes.reshape(-1, n), F_ext[motion.stop][None]])
+    # the window edges t +- w: every cell before the band around the located cell j in full, the
+    # band's cells over their smoothed overlaps (one gather per band offset)
+    t = jnp.concatenate([t_nodes + w, t_nodes - w])
+    j = jnp.searchsorted(b_ext, t) - 1
+    F = F_ext[j - _BAND]
+    for offset in range(-_BAND, _BAND + 1):
+        c = j + offset
+        theta = _softclip(t - b_ext[c], L_ext[c], tau) / L_ext[c]
+        F = F + _partial_integrals(A[c], theta)
+    after, before = jnp.split(F, 2)
+    return jnp.concatenate([after - F_nodes, F_nodes - before]) / w
 
 
 def rms_constraints(limits, h, qd_nodes, tau_nodes, tau_rest_start, tau_rest_end, temperature):
-    """Whole-trajectory and window RMS constraints for velocity and torque, flattened."""
+    """Whole-trajectory and window RMS constraints for velocity and torque, flattened.
+
+    Velocity and torque windows of the same length are evaluated together (their joints side by
+    side: the windows' cells and overlaps depend only on h).
+    """
     dt = h.dtype
     T = jnp.sum(h)
-    out = []
-    for rms, x_nodes, rest0, restN in (
-        (limits.velocity_rms, qd_nodes, jnp.zeros_like(tau_rest_start), jnp.zeros_like(tau_rest_end)),
+    zero = jnp.zeros_like(tau_rest_start)
+    # (limits by key, x^2 at the nodes of every cell, x at rest before 0, after T)
+    signals = [(rms, cell_squares(x), rest0, restN) for rms, x, rest0, restN in (
+        (limits.velocity_rms, qd_nodes, zero, zero),
         (limits.torque_rms, tau_nodes, tau_rest_start, tau_rest_end),
-    ):
-        if not rms:
-            continue
-        f_cells = cell_squares(x_nodes)
-        I = cell_integrals(h, f_cells)
+    ) if rms]
+    windows = {}  # (signal, key) -> mean squares (2 (8M+1), n)
+    for key in sorted({key for rms, *_ in signals for key in rms if key != "whole"}):
+        group = [i for i, s in enumerate(signals) if key in s[0]]
+        f_cells, rest0, restN = (jnp.concatenate([signals[i][k] for i in group], axis=-1) for k in (1, 2, 3))
+        ms = window_mean_squares(h, f_cells, rest0, restN, jnp.asarray(float(key), dt), temperature)
+        windows.update(zip([(i, key) for i in group], jnp.split(ms, len(group), axis=-1)))
+    out = []
+    for i, (rms, f_cells, _, _) in enumerate(signals):
         for key, lim in rms.items():
-            lim2 = jnp.asarray(lim, dt) ** 2
-            if key == "whole":
-                ms = jnp.sum(I, axis=0)[None] / T
-            else:
-                ms = window_mean_squares(h, f_cells, rest0, restN, jnp.asarray(float(key), dt), temperature)
-            out.append((ms / lim2 - 1.0).ravel())
+            ms = jnp.sum(cell_integrals(h, f_cells), axis=0)[None] / T if key == "whole" else windows[i, key]
+            out.append((ms / jnp.asarray(lim, dt) ** 2 - 1.0).ravel())
     return jnp.concatenate(out) if out else jnp.zeros(0, dt)

@@ -29,11 +29,15 @@ class ALMOptions(NamedTuple):
     rho_trigger: float = 0.5
     rho_max: float = 1e7
     feasibility_tol: float = 1e-4
-    objective_rtol: float = 1e-6
+    # stop when the objective moved by less than this (relative) over the last outer iteration; on 6
+    # set-B paths (benchmarks/results/solver_options.md) 1e-5 took 23% fewer evaluations than 1e-6
+    # for T at most 0.0023% longer
+    objective_rtol: float = 1e-5
     temperature0: float = 0.3
     temperature_decay: float = 0.5
     temperature_min: float = 1e-3
     keep_memory: bool = True  # carry the L-BFGS curvature pairs from one outer iteration to the next
+    memory: int = 10  # L-BFGS curvature pairs
 
 
 class ALMResult(NamedTuple):
@@ -82,7 +86,7 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
     def keep_going(carry):
         return ~carry[5] & (carry[6] < opts.outer_iterations)
 
-    empty = Memory.empty(x0.shape[0], dt)
+    empty = Memory.empty(x0.shape[0], dt, opts.memory)
     init = (x0, jnp.zeros(m, dt), jnp.asarray(opts.rho0, dt), jnp.asarray(jnp.inf, dt),
             objective(x0), jnp.asarray(False), jnp.asarray(0), jnp.asarray(0), jnp.asarray(jnp.inf, dt), empty)
     x, lam, rho, _, f, done, k, n_inner, viol, _ = jax.lax.while_loop(keep_going, outer, init)
