@@ -49,10 +49,24 @@ def limit_set(robot, name: str) -> tg.Limits:
 
 
 def random_paths(robot, limits, name: str, count: int, waypoints: int, seed: int) -> np.ndarray:
-    """(count, waypoints, n) uniform in the joint range clipped to [-pi, pi]; set B: low-gravity waypoints."""
+    """(count, waypoints, n) uniform in the joint range clipped to [-pi, pi]; set B: low-gravity waypoints.
+
+    Drawn in blocks of 20 paths (block 0 from ``seed``, block k from the seed sequence (seed, k)), so
+    that the first paths of a larger set are the paths of a smaller one: IPOPT results on the first
+    20 serve every set size.
+    """
+    blocks = [_random_block(robot, limits, name, min(BLOCK, count - k * BLOCK), waypoints,
+                            np.random.default_rng(seed if k == 0 else [seed, k]))
+              for k in range(-(-count // BLOCK))]
+    return np.concatenate(blocks)[:count]
+
+
+BLOCK = 20
+
+
+def _random_block(robot, limits, name, count, waypoints, rng):
     import jax
 
-    rng = np.random.default_rng(seed)
     lo = np.maximum(robot.position_lower, -np.pi)
     hi = np.minimum(robot.position_upper, np.pi)
     P = rng.uniform(lo, hi, size=(count, waypoints, robot.n))
@@ -92,8 +106,10 @@ def versions() -> dict:
                 casadi=casadi.__version__, numpy=np.__version__, python=platform.python_version())
 
 
-def stem(args) -> str:
-    return f"{args.robot}_{args.limit_set}_{args.paths}x{args.waypoints}x{args.intervals}_s{args.seed}"
+def stem(args, count: bool = True) -> str:
+    """Raw-file stem; without the path count for IPOPT parts (path i is the same in every set size)."""
+    size = f"{args.paths}x" if count else ""
+    return f"{args.robot}_{args.limit_set}_{size}{args.waypoints}x{args.intervals}_s{args.seed}"
 
 
 def part_jax(args, robot, limits, P):
@@ -145,8 +161,10 @@ def part_ipopt(args, robot, limits, P):
     runs = {}
     for i in range(args.first, min(args.first + args.count, args.paths)):
         r = solve_ipopt(robot, limits, P[i], args.intervals)
+        cert = tg.certify(robot, limits, P[i], r.trajectory)
         runs[str(i)] = dict(T=r.T, success=bool(r.success), status=r.ipopt_status, wall_s=r.wall_time,
-                            iterations=r.iterations)
+                            iterations=r.iterations, certified=bool(cert.certified), worst_ratio=cert.worst_ratio,
+                            durations=r.durations.tolist(), qdd=r.qdd.tolist())
         print(f"path {i}: IPOPT T={r.T:.4f} {r.ipopt_status} {r.wall_time:.1f}s", flush=True)
     return dict(runs=runs, machine=machine())
 
@@ -155,8 +173,9 @@ def report(args):
     raw = RESULTS / "raw"
     jx = json.loads((raw / f"jax_{stem(args)}.json").read_text())
     ipopt = {}
-    for f in sorted(raw.glob(f"ipopt_{stem(args)}_*.json")):
+    for f in sorted(raw.glob(f"ipopt_{stem(args, count=False)}_*.json")):
         ipopt.update(json.loads(f.read_text())["runs"])
+    ipopt = {i: r for i, r in ipopt.items() if int(i) < args.paths}
     paths = jx["paths"]
     statuses, binds = {}, {}
     for p in paths:
@@ -238,7 +257,7 @@ def main(argv=None):
     if args.part == "jax":
         out, name = part_jax(args, robot, limits, P), f"jax_{stem(args)}.json"
     else:
-        out, name = part_ipopt(args, robot, limits, P), f"ipopt_{stem(args)}_{args.first:04d}.json"
+        out, name = part_ipopt(args, robot, limits, P), f"ipopt_{stem(args, count=False)}_{args.first:04d}.json"
     (RESULTS / "raw" / name).write_text(json.dumps(out, indent=1))
 
 
