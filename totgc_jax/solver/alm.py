@@ -37,7 +37,10 @@ class ALMOptions(NamedTuple):
     temperature_decay: float = 0.5
     temperature_min: float = 1e-3
     keep_memory: bool = True  # carry the L-BFGS curvature pairs from one outer iteration to the next
-    memory: int = 10  # L-BFGS curvature pairs
+    # L-BFGS curvature pairs: on 6 set-B paths 20 instead of 10 took 10% fewer evaluations and gave
+    # T 0.02-3.4% shorter (benchmarks/results/solver_options.md); 40 gave 0.02-0.15% shorter T
+    # than 20 for 23% more evaluations on 3 paths (benchmarks/results/opt_probe1.md)
+    memory: int = 20
 
 
 class ALMResult(NamedTuple):
