@@ -149,7 +149,9 @@ def part_jax(args, robot, limits, P):
         paths.append(dict(T=p.T, status=p.status, reason=p.reason, time_scale=p.time_scale,
                           converged=p.converged, outer=p.outer_iterations, inner=p.inner_iterations,
                           binding=binding(p.certificate) if p.certificate is not None else None,
-                          worst_ratio=p.certificate.worst_ratio if p.certificate is not None else None))
+                          worst_ratio=p.certificate.worst_ratio if p.certificate is not None else None,
+                          ratios={k: float(np.max(v)) for k, v in p.certificate.ratios.items()}
+                          if p.certificate is not None else {}))
     return dict(compile_batch_s=compile_s[args.paths], compile_single_s=compile_s[1], batch_wall_s=batch_s,
                 first_call_s=warmup_s,
                 single=single, paths=paths, machine=machine())
@@ -177,11 +179,14 @@ def report(args):
         ipopt.update(json.loads(f.read_text())["runs"])
     ipopt = {i: r for i, r in ipopt.items() if int(i) < args.paths}
     paths = jx["paths"]
-    statuses, binds = {}, {}
+    statuses, binds, active = {}, {}, {}
     for p in paths:
         statuses[p["status"]] = statuses.get(p["status"], 0) + 1
         if p["binding"]:
             binds[p["binding"]] = binds.get(p["binding"], 0) + 1
+        for k, r in p.get("ratios", {}).items():
+            if r >= 0.999:
+                active[k] = active.get(k, 0) + 1
     gaps = np.array([(paths[int(i)]["T"] - r["T"]) / r["T"] for i, r in ipopt.items()
                      if r["success"] and paths[int(i)]["status"] == "certified"])
     ipopt_s = np.array([r["wall_s"] for r in ipopt.values()])
@@ -192,7 +197,7 @@ def report(args):
                        f"--intervals {args.intervals} --seed {args.seed}",
                date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                versions=versions(), jax_machine=jx["machine"],
-               statuses=statuses, binding=binds, repaired=int(sum(p["time_scale"] > 1 for p in paths)),
+               statuses=statuses, binding=binds, active=active, repaired=int(sum(p["time_scale"] > 1 for p in paths)),
                gap_to_ipopt=dict(n=int(len(gaps)), mean=float(gaps.mean()) if len(gaps) else None,
                                  max_abs=float(np.abs(gaps).max()) if len(gaps) else None,
                                  all=gaps.tolist()),
@@ -220,7 +225,8 @@ def report(args):
           f"(limit sets: see the script's docstring)", "",
           "| figure | value |", "|---|---|",
           f"| statuses | {statuses} |", f"| repaired by a uniform slow-down (<= 5%) | {out['repaired']} |",
-          f"| binding constraint (count of paths) | {binds} |",
+          f"| highest-ratio constraint (count of paths; several are at 1.000 at once) | {binds} |",
+          f"| limit kinds active, ratio >= 0.999 (count of paths) | {active or 'not recorded'} |",
           f"| T gap to IPOPT: mean, max abs (n paths) | {100 * g['mean']:.3f}%, {100 * g['max_abs']:.3f}% ({g['n']}) |"
           if g["n"] else "| T gap to IPOPT | no IPOPT result |",
           f"| JAX: one plan() call on {args.paths} paths, wall (s) | {jx['batch_wall_s']:.1f} |",
@@ -230,6 +236,9 @@ def report(args):
           f"| JAX first single-path call: cache load + certifier compile (s) | {jx['first_call_s']:.1f} |",
           f"| IPOPT, one path, median [min, max] (s; n) | {fmt(med)} [{fmt(out['ipopt']['min_wall_s'])}, "
           f"{fmt(out['ipopt']['max_wall_s'])}] ({len(ipopt)}) |",
+          f"| IPOPT trajectories certified by our certifier (of those checked) | "
+          f"{sum(bool(r['certified']) for r in ipopt.values() if 'certified' in r)} / "
+          f"{sum('certified' in r for r in ipopt.values())} |",
           f"| IPOPT / JAX per path: batched, single | {fmt(out['ratio_batched'])}x, {fmt(out['ratio_single'])}x |"]
     (RESULTS / f"{name}.md").write_text("\n".join(md) + "\n")
     print("\n".join(md))
