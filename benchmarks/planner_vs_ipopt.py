@@ -178,6 +178,11 @@ def report(args):
     for f in sorted(raw.glob(f"ipopt_{stem(args, count=False)}_*.json")):
         ipopt.update(json.loads(f.read_text())["runs"])
     ipopt = {i: r for i, r in ipopt.items() if int(i) < args.paths}
+    paused_file = raw / "ipopt_paused.json"
+    paused = json.loads(paused_file.read_text()).get(stem(args, count=False), {}) if paused_file.exists() else {}
+    for i, seconds in paused.items():  # a process paused mid-solve: its wall time less the pause
+        if i in ipopt:
+            ipopt[i] = {**ipopt[i], "wall_s": ipopt[i]["wall_s"] - seconds, "paused_s": seconds}
     paths = jx["paths"]
     statuses, binds, active = {}, {}, {}
     for p in paths:
@@ -236,6 +241,8 @@ def report(args):
           f"| JAX first single-path call: cache load + certifier compile (s) | {jx['first_call_s']:.1f} |",
           f"| IPOPT, one path, median [min, max] (s; n) | {fmt(med)} [{fmt(out['ipopt']['min_wall_s'])}, "
           f"{fmt(out['ipopt']['max_wall_s'])}] ({len(ipopt)}) |",
+          f"| IPOPT paths paused mid-solve (pause subtracted from their wall time, raw/ipopt_paused.json) | "
+          f"{ {i: r['paused_s'] for i, r in ipopt.items() if 'paused_s' in r} or 'none'} |",
           f"| IPOPT trajectories certified by our certifier (of those checked) | "
           f"{sum(bool(r['certified']) for r in ipopt.values() if 'certified' in r)} / "
           f"{sum('certified' in r for r in ipopt.values())} |",
