@@ -7,7 +7,9 @@
 (``--waypoints 10 --intervals 10`` by default). The ``ipopt`` part may be split over
 processes (``--first/--count``); each part writes its raw results under
 benchmarks/results/raw/ and ``report`` merges them into
-benchmarks/results/planner_vs_ipopt_<robot>_<set>.{md,json}.
+benchmarks/results/planner_vs_ipopt_<robot>_<set>.{md,json}. An IPOPT process paused mid-solve
+(to leave the CPU to another run) has its pause recorded in benchmarks/results/raw/ipopt_paused.json
+({stem: {path: seconds}}); ``report`` subtracts it from that path's wall time and lists it.
 
 Limit sets (peaks from the URDF):
   A: acceleration 10 rad/s^2; velocity RMS whole 60% / 2 s 85%; torque RMS whole 60% / 2 s 80% of peak.
