@@ -57,9 +57,8 @@ def random_paths(robot, limits, name: str, count: int, waypoints: int, seed: int
     that the first paths of a larger set are the paths of a smaller one: IPOPT results on the first
     20 serve every set size.
     """
-    blocks = [_random_block(robot, limits, name, min(BLOCK, count - k * BLOCK), waypoints,
-                            np.random.default_rng(seed if k == 0 else [seed, k]))
-              for k in range(-(-count // BLOCK))]
+    blocks = [_random_block(robot, limits, name, BLOCK, waypoints, np.random.default_rng(seed if k == 0 else [seed, k]))
+              for k in range(-(-count // BLOCK))]  # whole blocks (set B's redraws depend on the block's size)
     return np.concatenate(blocks)[:count]
 
 
