@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from planner_vs_ipopt import RESULTS, limit_set, machine, random_paths  # noqa: E402
+from planner_vs_ipopt import RESULTS, limit_set, machine, random_paths, write_results  # noqa: E402
 
 
 def ipopt_runs(robot_name: str, name: str) -> dict:
@@ -56,9 +56,8 @@ def probe(robot, limits, W, ip: dict, intervals: int) -> dict:
         temp = float(opts.temperature_min)
         g_ip = nlp.constraint_values(layout, x_ip, Wj, d0, robot, limits, jnp.asarray(temp))
         g_jax = nlp.constraint_values(layout, x_jax, Wj, d0, robot, limits, jnp.asarray(temp))
-        f = lambda x: nlp.objective(layout, x, Wj, d0, limits)
-        g = lambda x, t: nlp.constraint_values(layout, x, Wj, d0, robot, limits, t)
-        from_ip = jax.jit(lambda x: alm.solve(f, g, x, opts._replace(temperature0=temp)))(x_ip)
+        from_ip = jax.jit(lambda x: planner._solve_alm(robot, layout, limits, Wj, d0, x,
+                                                       opts._replace(temperature0=temp)))(x_ip)
         dur_from_ip = np.asarray(nlp.decode(layout, from_ip.x, Wj, d0, limits)[0])
         return dict(T_ipopt=float(np.sum(ip["durations"])), T_jax=float(dur_jax.sum()),
                     T_jax_from_ipopt=float(dur_from_ip.sum()),
@@ -104,9 +103,7 @@ def main(argv=None):
         md.append(f"- path {i}: IPOPT {np.round(r['durations_ipopt'], 3).tolist()}; "
                   f"JAX {np.round(r['durations_jax'], 3).tolist()}")
     name = f"gap_probe_{args.robot}_{args.limit_set}"
-    (RESULTS / f"{name}.json").write_text(json.dumps(out, indent=1))
-    (RESULTS / f"{name}.md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
+    write_results(name, out, md)
 
 
 if __name__ == "__main__":

@@ -26,12 +26,10 @@ float64 rebuild and certifier, reported), ``--single`` paths planned one per cal
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import datetime
 import json
 import os
 import platform
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -80,6 +78,14 @@ def _random_block(robot, limits, name, count, waypoints, rng):
                     break
                 P[bad] = rng.uniform(lo, hi, size=(int(bad.sum()), robot.n))
     return P
+
+
+def write_results(name: str, out: dict, md: list) -> None:
+    """Write benchmarks/results/<name>.json (``out``) and .md (the lines ``md``), and print the markdown."""
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / f"{name}.json").write_text(json.dumps(out, indent=1))
+    (RESULTS / f"{name}.md").write_text("\n".join(md) + "\n")
+    print("\n".join(md))
 
 
 def binding(cert) -> str:

@@ -22,9 +22,8 @@ import totgc_jax as tg
 from totgc_jax.solver.alm import ALMOptions
 
 sys.path.insert(0, str(Path(__file__).parent))
-from planner_vs_ipopt import limit_set, machine, random_paths  # noqa: E402
+from planner_vs_ipopt import limit_set, machine, random_paths, write_results  # noqa: E402
 
-RESULTS = Path(__file__).parent / "results"
 
 
 def main(argv=None):
@@ -51,7 +50,7 @@ def main(argv=None):
             print(out["runs"][-1], flush=True)
     out["machine_after"] = machine()
     ref = {r["path"]: r for r in out["runs"] if r["options"] == args.options[0]}
-    md = [f"# Solver options on ur5 set-B paths (10 waypoints, 10 intervals per segment)", "",
+    md = ["# Solver options on ur5 set-B paths (10 waypoints, 10 intervals per segment)", "",
           f"- command: `{out['command']}`", f"- date: {out['date']}",
           f"- machine: {out['machine']['cores']} cores, load average before "
           f"{', '.join(f'{x:.1f}' for x in out['machine']['load_average'])}, after "
@@ -70,10 +69,7 @@ def main(argv=None):
                   f"wall {sum(r['wall_s'] for r in runs):.0f} s, certified {sum(r['status'] == 'certified' for r in runs)}"
                   f"/{len(runs)}, converged {sum(r['converged'] for r in runs)}/{len(runs)}, "
                   f"max |T change| {max(abs(r['T'] / ref[r['path']]['T'] - 1) for r in runs) * 100:.4f}%")
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / f"{args.name}.json").write_text(json.dumps(out, indent=1))
-    (RESULTS / f"{args.name}.md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
+    write_results(args.name, out, md)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import sys
 import time
 from pathlib import Path
@@ -21,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from planner_vs_ipopt import RESULTS, limit_set, machine, random_paths  # noqa: E402
+from planner_vs_ipopt import limit_set, machine, random_paths, write_results  # noqa: E402
 
 ACTIVE = 0.999
 
@@ -68,9 +67,7 @@ def main(argv=None):
           f"| paths on which a continuous limit binds (the peak-only plan exceeds one) | {out['continuous_binds']} / {len(rows)} |",
           f"| T / T peak-only: median [min, max] | {np.median(ratio):.4f} [{ratio.min():.4f}, {ratio.max():.4f}] |"]
     name = f"what_binds_{args.robot}_{args.limit_set}"
-    (RESULTS / f"{name}.json").write_text(json.dumps(out, indent=1))
-    (RESULTS / f"{name}.md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
+    write_results(name, out, md)
 
 
 if __name__ == "__main__":

@@ -138,6 +138,13 @@ class Solution(NamedTuple):
     inner_iterations: jax.Array
 
 
+def _solve_alm(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALMOptions) -> alm.ALMResult:
+    """The augmented-Lagrangian solve of one path's NLP (``layout``, waypoints W) from x0."""
+    f = lambda x: nlp.objective(layout, x, W, d0, limits)
+    g = lambda x, temp: nlp.constraint_values(layout, x, W, d0, robot, limits, temp)
+    return alm.solve(f, g, x0, opts)
+
+
 @functools.partial(jax.jit, static_argnames=("grid", "opts", "warm_start", "mesh"))
 def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start: bool,
                  mesh: Optional[jax.sharding.Mesh] = None) -> Solution:
@@ -149,10 +156,7 @@ def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start:
     axis, "paths") every device solves its share of the paths (B a multiple of its size).
     """
 
-    def run(layout, lim, Wp, d0, x0):
-        f = lambda x: nlp.objective(layout, x, Wp, d0, lim)
-        g = lambda x, temp: nlp.constraint_values(layout, x, Wp, d0, robot, lim, temp)
-        return alm.solve(f, g, x0, opts)
+    run = functools.partial(_solve_alm, robot, opts=opts)
 
     def one(Wp):
         d0 = nlp.initial_durations(Wp, limits)
