@@ -7,7 +7,7 @@
 (``--waypoints 10 --intervals 10`` by default). The ``ipopt`` part may be split over
 processes (``--first/--count``); each part writes its raw results under
 benchmarks/results/raw/ and ``report`` merges them into
-benchmarks/results/planner_vs_ipopt_<robot>_<set>.{md,json}. An IPOPT process paused mid-solve
+benchmarks/results/planner_vs_ipopt_<robot>_<set>[_<paths> unless 100].{md,json}. An IPOPT process paused mid-solve
 (to leave the CPU to another run) has its pause recorded in benchmarks/results/raw/ipopt_paused.json
 ({stem: {path: seconds}}); ``report`` subtracts it from that path's wall time and lists it.
 
@@ -224,7 +224,7 @@ def report(args):
     med = out["ipopt"]["median_wall_s"]
     out["ratio_batched"] = med / per_path_batch if med else None
     out["ratio_single"] = med / out["jax"]["single_median_s"] if med and len(single_s) else None
-    name = f"planner_vs_ipopt_{args.robot}_{args.limit_set}"
+    name = f"planner_vs_ipopt_{args.robot}_{args.limit_set}" + ("" if args.paths == 100 else f"_{args.paths}")
     (RESULTS / f"{name}.json").write_text(json.dumps(out, indent=1))
     g = out["gap_to_ipopt"]
     fmt = lambda x: "n/a" if x is None else f"{x:.3g}"

@@ -2,10 +2,12 @@
 
     python benchmarks/solver_options.py --paths 0 1 2 3 4 5 --options '{"objective_rtol": 1e-6}' '{}'
 
-ur5, limit set B and the seeded paths of benchmarks/planner_vs_ipopt.py (20 drawn, as there),
+ur5, limit set ``--limit-set`` (default B) and the seeded paths of benchmarks/planner_vs_ipopt.py,
 10 waypoints, 10 intervals per segment, one path per ``tg.plan`` call (float64 solve, float64
 certificate). Each ``--options`` entry is a JSON object of ``ALMOptions`` fields ('{}': the
-defaults); the first is the reference of the comparison. Writes
+defaults), and optionally "warm_start" (``tg.plan``'s: true, false or "coarse"); the first is the
+reference of the comparison. T is also compared with IPOPT's where benchmarks/results/raw holds an
+IPOPT run of the path. Writes
 benchmarks/results/<--name>.{json,md} (default solver_options).
 """
 from __future__ import annotations
@@ -22,45 +24,53 @@ import totgc_jax as tg
 from totgc_jax.solver.alm import ALMOptions
 
 sys.path.insert(0, str(Path(__file__).parent))
-from planner_vs_ipopt import limit_set, machine, random_paths, write_results  # noqa: E402
-
+from planner_vs_ipopt import RESULTS, limit_set, machine, random_paths, write_results  # noqa: E402
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--paths", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--options", nargs="+", default=["{}"], help="JSON objects of ALMOptions fields")
+    ap.add_argument("--limit-set", choices=("A", "B"), default="B")
     ap.add_argument("--name", default="solver_options")
     args = ap.parse_args(argv)
     robot = tg.load_robot("ur5")
-    limits = limit_set(robot, "B")
-    P = random_paths(robot, limits, "B", 20, 10, 0)
+    limits = limit_set(robot, args.limit_set)
+    P = random_paths(robot, limits, args.limit_set, max(args.paths) + 1, 10, 0)
+    ipopt = {}
+    for f in sorted((RESULTS / "raw").glob(f"ipopt_ur5_{args.limit_set}_10x10_s0_*.json")):
+        ipopt.update({int(i): r["T"] for i, r in json.loads(f.read_text())["runs"].items() if r["success"]})
     out = dict(command="python benchmarks/solver_options.py " + " ".join(sys.argv[1:] if argv is None else argv),
                date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                machine=machine(), runs=[])
     for text in args.options:
-        options = ALMOptions(**json.loads(text))
-        tg.plan(robot, limits, P[args.paths[0]], 10, options=options)  # compile, untimed
+        fields = json.loads(text)
+        warm_start = fields.pop("warm_start", True)  # plan()'s warm_start: True, false or "coarse"
+        options = ALMOptions(**fields)
+        tg.plan(robot, limits, P[args.paths[0]], 10, options=options, warm_start=warm_start)  # compile, untimed
         for i in args.paths:
             t0 = time.perf_counter()
-            r = tg.plan(robot, limits, P[i], 10, options=options)
+            r = tg.plan(robot, limits, P[i], 10, options=options, warm_start=warm_start)
             out["runs"].append(dict(options=text, path=i, wall_s=time.perf_counter() - t0, T=r.T, status=r.status,
                                     converged=r.converged, worst_ratio=r.certificate.worst_ratio,
-                                    outer=r.outer_iterations, inner=r.inner_iterations))
+                                    outer=r.outer_iterations, inner=r.inner_iterations,
+                                    gap_to_ipopt=(r.T / ipopt[i] - 1) if i in ipopt else None))
             print(out["runs"][-1], flush=True)
     out["machine_after"] = machine()
     ref = {r["path"]: r for r in out["runs"] if r["options"] == args.options[0]}
-    md = ["# Solver options on ur5 set-B paths (10 waypoints, 10 intervals per segment)", "",
+    gap = lambda r: "n/a" if r["gap_to_ipopt"] is None else f"{100 * r['gap_to_ipopt']:+.3f}%"
+    md = [f"# Solver options on ur5 set-{args.limit_set} paths (10 waypoints, 10 intervals per segment)", "",
           f"- command: `{out['command']}`", f"- date: {out['date']}",
           f"- machine: {out['machine']['cores']} cores, load average before "
           f"{', '.join(f'{x:.1f}' for x in out['machine']['load_average'])}, after "
           f"{', '.join(f'{x:.1f}' for x in out['machine_after']['load_average'])}",
           f"- reference: options {args.options[0]}", "",
-          "| options | path | T (s) | T vs reference | status | converged | worst ratio | outer | evaluations | wall (s) |",
-          "|---|---|---|---|---|---|---|---|---|---|"]
+          "| options | path | T (s) | T vs reference | T vs IPOPT | status | converged | worst ratio | outer | evaluations "
+          "| wall (s) |",
+          "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in out["runs"]:
         dT = 100 * (r["T"] - ref[r["path"]]["T"]) / ref[r["path"]]["T"]
-        md.append(f"| `{r['options']}` | {r['path']} | {r['T']:.6f} | {dT:+.4f}% | {r['status']} | {r['converged']} | "
+        md.append(f"| `{r['options']}` | {r['path']} | {r['T']:.6f} | {dT:+.4f}% | {gap(r)} | {r['status']} | {r['converged']} | "
                   f"{r['worst_ratio']:.6f} | {r['outer']} | {r['inner']} | {r['wall_s']:.1f} |")
     md.append("")
     for text in args.options:
@@ -68,7 +78,9 @@ def main(argv=None):
         md.append(f"- `{text}`: evaluations {sum(r['inner'] for r in runs)} in all, "
                   f"wall {sum(r['wall_s'] for r in runs):.0f} s, certified {sum(r['status'] == 'certified' for r in runs)}"
                   f"/{len(runs)}, converged {sum(r['converged'] for r in runs)}/{len(runs)}, "
-                  f"max |T change| {max(abs(r['T'] / ref[r['path']]['T'] - 1) for r in runs) * 100:.4f}%")
+                  f"max |T change| {max(abs(r['T'] / ref[r['path']]['T'] - 1) for r in runs) * 100:.4f}%"
+                  + "".join(f", T vs IPOPT mean {100 * sum(g) / len(g):+.3f}% max {100 * max(g):+.3f}% ({len(g)} paths)"
+                            for g in [[r["gap_to_ipopt"] for r in runs if r["gap_to_ipopt"] is not None]] if g))
     write_results(args.name, out, md)
 
 

@@ -122,6 +122,11 @@ def test_bad_intervals_raise(robot, limits, paths):
         tg.plan(robot, limits, paths[0], [4, 4, 4])
 
 
+def test_bad_warm_start_raises(robot, limits, paths):
+    with pytest.raises(ValueError, match="warm_start"):
+        tg.plan(robot, limits, paths[0], K, warm_start="full")
+
+
 def test_optimal_time_matches_ipopt(batch, robot, limits, paths):
     """The CasADi + IPOPT formulation of the same model (exact windows) is the optimality reference."""
     from totgc_jax.baselines.ipopt import solve_ipopt

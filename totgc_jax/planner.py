@@ -1,8 +1,9 @@
 """plan(): validate, warm-start, solve (jit + vmap over paths), certify, repair.
 
-The solve of one path is two augmented-Lagrangian runs: the peak-only problem on
-a grid with M_i / f intervals per segment (paper eq. 16), then the full problem
-(peak + RMS, eq. 15) started from its upsampled solution. Every path is then
+The solve of one path is a chain of augmented-Lagrangian runs: the peak-only
+problem on a grid with M_i / f intervals per segment (paper eq. 16), upsampled;
+with RMS limits, the peak-only problem on the full grid from there (as the IPOPT
+reference does); then the full problem (peak + RMS, eq. 15). Every path is then
 rebuilt in float64 and certified (certify.py, independent of the solver's model).
 A path that misses the 0.1% tolerance is slowed down uniformly by the smallest
 factor (bisection, <= MAX_SLOWDOWN) that certifies it, reported in ``time_scale``.
@@ -95,6 +96,11 @@ class PlanResult:
         np.savez(path, **out)
 
 
+def _check_warm_start(warm_start) -> None:
+    if not (isinstance(warm_start, bool) or warm_start == "coarse"):
+        raise ValueError(f"warm_start must be True, False or 'coarse', got {warm_start!r}")
+
+
 def _validate_waypoints(robot: Robot, W) -> np.ndarray:
     W = np.asarray(W, dtype=float)
     if W.ndim not in (2, 3):
@@ -145,8 +151,29 @@ def _solve_alm(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALMOption
     return alm.solve(f, g, x0, opts)
 
 
+def _peak_only_start(robot, limits, W, d0, grid: Grid, opts: alm.ALMOptions, full_grid: bool):
+    """Start (decision vector of the full grid) for path W: the peak-only problem solved first on the coarse
+    grid (M_i / f intervals, paper eq. 16; skipped when f = 1) and upsampled, then, with ``full_grid`` and
+    RMS limits in ``limits``, on the full grid. With the coarse stage alone (and 150 evaluations per outer
+    iteration), T on the first 14 set-B paths was 0.71% over IPOPT's on average, 3.9% at most; with both
+    stages and ALMOptions' defaults, 0.13% and 0.46% on 16 (benchmarks/results/planner_vs_ipopt_ur5_B*.md).
+    """
+    peak = limits.peak_only()
+    full = nlp.Layout(grid, robot.n)
+    factor = grid.warm_start_factor()
+    x = jnp.zeros(full.size, W.dtype)
+    if factor > 1:
+        coarse = nlp.Layout(grid.coarsen(factor), robot.n)
+        r = _solve_alm(robot, coarse, peak, W, d0, jnp.zeros(coarse.size, W.dtype), opts)
+        durations, V, u = nlp.decode(coarse, r.x, W, d0, peak)
+        x = nlp.encode(full, durations, V, jnp.repeat(u, factor, axis=0), d0, peak)
+    if full_grid and (limits.velocity_rms or limits.torque_rms):
+        x = _solve_alm(robot, full, peak, W, d0, x, opts).x
+    return x
+
+
 @functools.partial(jax.jit, static_argnames=("grid", "opts", "warm_start", "mesh"))
-def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start: bool,
+def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start: Union[bool, str],
                  mesh: Optional[jax.sharding.Mesh] = None) -> Solution:
     """Batched solve of the full problem (peak-only warm start): W (B, N+1, n) -> Solution.
 
@@ -156,21 +183,13 @@ def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start:
     axis, "paths") every device solves its share of the paths (B a multiple of its size).
     """
 
-    run = functools.partial(_solve_alm, robot, opts=opts)
-
     def one(Wp):
         d0 = nlp.initial_durations(Wp, limits)
         full = nlp.Layout(grid, robot.n)
-        factor = grid.warm_start_factor() if warm_start else 1
-        if factor > 1:
-            coarse = nlp.Layout(grid.coarsen(factor), robot.n)
-            peak = limits.peak_only()
-            r0 = run(coarse, peak, Wp, d0, jnp.zeros(coarse.size, Wp.dtype))
-            durations, V, u = nlp.decode(coarse, r0.x, Wp, d0, peak)
-            x0 = nlp.encode(full, durations, V, jnp.repeat(u, factor, axis=0), d0, limits)
-        else:
-            x0 = jnp.zeros(full.size, Wp.dtype)
-        r = run(full, limits, Wp, d0, x0)
+        x0 = jnp.zeros(full.size, Wp.dtype)
+        if warm_start:
+            x0 = _peak_only_start(robot, limits, Wp, d0, grid, opts, full_grid=warm_start != "coarse")
+        r = _solve_alm(robot, full, limits, Wp, d0, x0, opts)
         return Solution(r.x, d0, r.multipliers, r.temperature, r.converged, r.violation,
                         r.outer_iterations, r.inner_iterations)
 
@@ -250,7 +269,7 @@ def plan_chunks(
     intervals_per_segment: Union[int, Sequence[int]] = 10,
     *,
     chunk_size: int = 64,
-    warm_start: bool = True,
+    warm_start: Union[bool, str] = True,
     dtype=jnp.float64,
     options: alm.ALMOptions = alm.ALMOptions(),
     progress: bool = False,
@@ -262,6 +281,7 @@ def plan_chunks(
     a memory-mapped array). ``progress`` shows a tqdm bar over the paths.
     """
     limits.validate(robot)
+    _check_warm_start(warm_start)
     if np.ndim(W) != 3:
         raise ValueError(f"a batch of paths must have shape (B, N+1, n), got {np.shape(W)}")
     if chunk_size < 1:
@@ -298,7 +318,7 @@ def plan(
     W,
     intervals_per_segment: Union[int, Sequence[int]] = 10,
     *,
-    warm_start: bool = True,
+    warm_start: Union[bool, str] = True,
     dtype=jnp.float64,
     options: alm.ALMOptions = alm.ALMOptions(),
     chunk_size: Optional[int] = None,
@@ -307,6 +327,10 @@ def plan(
     """Time-optimal trajectory through waypoints W under every limit of ``limits``.
 
     W: (N+1, n) one path -> PathResult; (B, N+1, n) a batch -> PlanResult.
+    warm_start: True starts the full problem from the peak-only one, solved on a grid of M_i / f
+    intervals per segment (paper eq. 16) and then, with RMS limits, on the full grid; "coarse" skips
+    the full-grid stage (the paper's warm start: faster, but worse local optima where torque RMS
+    binds); False starts from rest-to-rest durations.
     dtype: float64 (default) or float32 for the solve; the result is always
     rebuilt and certified in float64. chunk_size: solve a batch in chunks of this
     many paths (one compile; see :func:`plan_chunks`), default all at once; with

@@ -23,6 +23,10 @@ class ALMOptions(NamedTuple):
 
     outer_iterations: int = 25
     inner_iterations: int = 150
+    # evaluations per outer iteration while the temperature is above its minimum: on the 5 set-B paths
+    # farthest from IPOPT's T, 300 instead of 150 cut the mean gap from 1.6% to 1.0% for 63% more
+    # evaluations, while 450 at the minimum temperature instead did not (results/solver_ablation_B.md)
+    anneal_inner_iterations: int = 300
     gtol: float = 1e-6
     rho0: float = 10.0
     rho_growth: float = 5.0
@@ -71,7 +75,9 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
             value = objective(z) + jnp.sum(jnp.maximum(0.0, lam + rho * g) ** 2 - lam**2) / (2.0 * rho)
             return value, g
 
-        inner = lbfgs_minimize(lagrangian, x, jnp.where(done, 1, opts.inner_iterations), opts.gtol,
+        at_min_temp = temp <= opts.temperature_min * 1.0001
+        budget = jnp.where(at_min_temp, opts.inner_iterations, opts.anneal_inner_iterations)
+        inner = lbfgs_minimize(lagrangian, x, jnp.where(done, 1, budget), opts.gtol,
                                mem if opts.keep_memory else empty)
         x_new, g, its = inner.x, inner.aux, inner.evaluations
         viol = jnp.max(jnp.maximum(g, 0.0))
@@ -80,7 +86,6 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
         grow = comp > opts.rho_trigger * viol_prev
         rho_new = jnp.where(grow, jnp.minimum(rho * opts.rho_growth, opts.rho_max), rho)
         f = objective(x_new)
-        at_min_temp = temp <= opts.temperature_min * 1.0001
         now_done = at_min_temp & (viol <= opts.feasibility_tol) & (jnp.abs(f - f_prev) <= opts.objective_rtol * jnp.abs(f))
         new = (x_new, lam_new, rho_new, comp, f, now_done, k + 1, n_inner + its, viol, inner.memory)
         # under vmap a finished member keeps its state while the others go on
