@@ -155,8 +155,8 @@ def _peak_only_start(robot, limits, W, d0, grid: Grid, opts: alm.ALMOptions, ful
     """Start (decision vector of the full grid) for path W: the peak-only problem solved first on the coarse
     grid (M_i / f intervals, paper eq. 16; skipped when f = 1) and upsampled, then, with ``full_grid`` and
     RMS limits in ``limits``, on the full grid. With the coarse stage alone (and 150 evaluations per outer
-    iteration), T on the first 14 set-B paths was 0.71% over IPOPT's on average, 3.9% at most; with both
-    stages and ALMOptions' defaults, 0.13% and 0.46% on 16 (benchmarks/results/planner_vs_ipopt_ur5_B*.md).
+    iteration), T on the first 20 set-B paths was 0.81% over IPOPT's on average, 3.9% at most; with both
+    stages and ALMOptions' defaults, 0.12% and 0.46% (benchmarks/results/planner_vs_ipopt_ur5_B*.md).
     """
     peak = limits.peak_only()
     full = nlp.Layout(grid, robot.n)
