@@ -22,7 +22,7 @@ class ALMOptions(NamedTuple):
     """Solver settings (hashable: they are static under jit)."""
 
     outer_iterations: int = 25
-    inner_iterations: int = 150
+    inner_iterations: int = 150  # evaluations per outer iteration once the temperature is at its minimum
     # evaluations per outer iteration while the temperature is above its minimum: on the 5 set-B paths
     # farthest from IPOPT's T, 300 instead of 150 cut the mean gap from 1.6% to 1.0% for 63% more
     # evaluations, while 450 at the minimum temperature instead did not (results/solver_ablation_B.md)
