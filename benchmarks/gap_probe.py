@@ -15,21 +15,13 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from planner_vs_ipopt import RESULTS, limit_set, machine, random_paths, write_results  # noqa: E402
-
-
-def ipopt_runs(robot_name: str, name: str) -> dict:
-    runs = {}
-    for f in sorted((RESULTS / "raw").glob(f"ipopt_{robot_name}_{name}_10x10_s0_*.json")):
-        runs.update(json.loads(f.read_text())["runs"])
-    return runs
+from planner_vs_ipopt import ipopt_runs, limit_set, machine, random_paths, write_results  # noqa: E402
 
 
 def probe(robot, limits, W, ip: dict, intervals: int) -> dict:
@@ -78,7 +70,7 @@ def main(argv=None):
     robot = tg.load_robot(args.robot)
     limits = limit_set(robot, args.limit_set)
     P = random_paths(robot, limits, args.limit_set, max(args.paths) + 1, 10, 0)
-    runs = ipopt_runs(args.robot, args.limit_set)
+    runs = ipopt_runs(f"{args.robot}_{args.limit_set}_10x10_s0")
     out = dict(command="python benchmarks/gap_probe.py " + " ".join(sys.argv[1:] if argv is None else argv),
                date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                machine=machine(), paths={})

@@ -80,6 +80,14 @@ def _random_block(robot, limits, name, count, waypoints, rng):
     return P
 
 
+def ipopt_runs(stem: str) -> dict:
+    """IPOPT runs of benchmarks/results/raw/ipopt_<stem>_*.json merged: {path index (str): run}."""
+    runs = {}
+    for f in sorted((RESULTS / "raw").glob(f"ipopt_{stem}_*.json")):
+        runs.update(json.loads(f.read_text())["runs"])
+    return runs
+
+
 def write_results(name: str, out: dict, md: list) -> None:
     """Write benchmarks/results/<name>.json (``out``) and .md (the lines ``md``), and print the markdown."""
     RESULTS.mkdir(exist_ok=True)
@@ -181,10 +189,7 @@ def part_ipopt(args, robot, limits, P):
 def report(args):
     raw = RESULTS / "raw"
     jx = json.loads((raw / f"jax_{stem(args)}.json").read_text())
-    ipopt = {}
-    for f in sorted(raw.glob(f"ipopt_{stem(args, count=False)}_*.json")):
-        ipopt.update(json.loads(f.read_text())["runs"])
-    ipopt = {i: r for i, r in ipopt.items() if int(i) < args.paths}
+    ipopt = {i: r for i, r in ipopt_runs(stem(args, count=False)).items() if int(i) < args.paths}
     paused_file = raw / "ipopt_paused.json"
     paused = json.loads(paused_file.read_text()).get(stem(args, count=False), {}) if paused_file.exists() else {}
     for i, seconds in paused.items():  # a process paused mid-solve: its wall time less the pause

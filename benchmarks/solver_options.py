@@ -24,7 +24,7 @@ import totgc_jax as tg
 from totgc_jax.solver.alm import ALMOptions
 
 sys.path.insert(0, str(Path(__file__).parent))
-from planner_vs_ipopt import RESULTS, limit_set, machine, random_paths, write_results  # noqa: E402
+from planner_vs_ipopt import ipopt_runs, limit_set, machine, random_paths, write_results  # noqa: E402
 
 
 def main(argv=None):
@@ -37,9 +37,7 @@ def main(argv=None):
     robot = tg.load_robot("ur5")
     limits = limit_set(robot, args.limit_set)
     P = random_paths(robot, limits, args.limit_set, max(args.paths) + 1, 10, 0)
-    ipopt = {}
-    for f in sorted((RESULTS / "raw").glob(f"ipopt_ur5_{args.limit_set}_10x10_s0_*.json")):
-        ipopt.update({int(i): r["T"] for i, r in json.loads(f.read_text())["runs"].items() if r["success"]})
+    ipopt = {int(i): r["T"] for i, r in ipopt_runs(f"ur5_{args.limit_set}_10x10_s0").items() if r["success"]}
     out = dict(command="python benchmarks/solver_options.py " + " ".join(sys.argv[1:] if argv is None else argv),
                date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                machine=machine(), runs=[])
