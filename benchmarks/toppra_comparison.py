@@ -33,7 +33,7 @@ from planner_vs_ipopt import machine, random_paths, versions  # noqa: E402
 import totgc_jax as tg  # noqa: E402
 from totgc_jax.baselines.toppra import ToppraError, plan_toppra, reduced_peak_toppra, rms_ratio  # noqa: E402
 from totgc_jax.certify import TOLERANCE  # noqa: E402
-from totgc_jax.cli import DEMO_LIMITS, main as cli_main, peak_limits_same_shape  # noqa: E402
+from totgc_jax.cli import DEMO_LIMITS, main as cli_main  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 PEAKS = ("velocity", "acceleration", "torque")
@@ -70,7 +70,7 @@ def random_comparison(robot, limits, P: np.ndarray, K: int) -> dict:
     full = tg.plan(robot, limits, P, K, progress=True)
     t_full = time.perf_counter() - t0
     t0 = time.perf_counter()
-    peak = tg.plan(robot, peak_limits_same_shape(limits), P, K, progress=True)
+    peak = tg.plan(robot, limits.peak_only(keep_structure=True), P, K, progress=True)
     t_peak = time.perf_counter() - t0
     rows = []
     t0 = time.perf_counter()

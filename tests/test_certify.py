@@ -4,7 +4,6 @@ import dataclasses
 import numpy as np
 import pytest
 
-import totgc_jax as tg
 from totgc_jax.certify import TOLERANCE, certify, window_rms_curve
 from totgc_jax.limits import Limits
 from totgc_jax.trajectory import Trajectory

@@ -114,6 +114,13 @@ def test_scaled_peaks_and_peak_only():
     bare = lim.peak_only()
     assert bare.velocity_rms == {} and bare.torque_rms == {} and bare.windows("torque") == ()
     bare.validate()
+    kept = lim.peak_only(keep_structure=True)
+    assert kept.velocity_rms.keys() == lim.velocity_rms.keys() and kept.torque_rms.keys() == lim.torque_rms.keys()
+    for k in lim.torque_rms:
+        np.testing.assert_array_equal(kept.torque_rms[k], lim.torque_peak)
+    for k in lim.velocity_rms:
+        np.testing.assert_array_equal(kept.velocity_rms[k], lim.velocity_peak)
+    kept.validate()
 
 
 @pytest.mark.parametrize(

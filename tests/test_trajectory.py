@@ -4,7 +4,6 @@ import dataclasses
 import numpy as np
 import pytest
 
-import totgc_jax as tg
 from totgc_jax.trajectory import Trajectory, inverse_dynamics64
 
 

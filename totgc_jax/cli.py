@@ -7,7 +7,6 @@ checked before planning, outputs are written last.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import os
 import sys
@@ -332,20 +331,6 @@ def cmd_check(args) -> int:
     return EXIT_OK if cert.certified else EXIT_NOT_CERTIFIED
 
 
-def peak_limits_same_shape(limits):
-    """The peak-only problem with the RMS structure of ``limits``: every RMS limit set to its peak.
-
-    An RMS of |x| never exceeds the peak of |x|, so these RMS limits cannot bind, and the
-    problem is the peak-only one; with the same pytree structure as ``limits`` it reuses the
-    compiled solver instead of compiling a second problem (a minute on a 2-core CPU).
-    """
-    return dataclasses.replace(
-        limits,
-        velocity_rms={k: np.asarray(limits.velocity_peak, dtype=float) for k in limits.velocity_rms},
-        torque_rms={k: np.asarray(limits.torque_peak, dtype=float) for k in limits.torque_rms},
-    )
-
-
 def cmd_demo(args) -> int:
     with CompileTimer() as timer:
         return _demo(args, timer)
@@ -390,7 +375,7 @@ def _demo(args, timer) -> int:
         return baseline
 
     toppra_result = _in_thread(run_toppra)
-    peak_result = _in_thread(tg.plan, robot, peak_limits_same_shape(limits), W, K, warm_start=args.warm_start)
+    peak_result = _in_thread(tg.plan, robot, limits.peak_only(keep_structure=True), W, K, warm_start=args.warm_start)
     full, t_full = _timed(tg.plan, robot, limits, W, K, warm_start=args.warm_start)
     peak, t_peak = peak_result()
     baseline, t_toppra = toppra_result()

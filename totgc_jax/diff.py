@@ -694,6 +694,9 @@ def plan(robot: Robot, limits: Limits, W, intervals_per_segment: Union[int, Sequ
     ``jit``, or ``vmap`` over a limit) it runs in W's dtype. ``tg.plan``'s ``chunk_size`` and
     ``progress`` do not apply here.
     """
+    from . import planner  # planner dispatches to this module: import at call time
+
+    planner.check_warm_start(warm_start)
     Wb, single, grid = _prepare(robot, limits, W, intervals_per_segment)
     layout = nlp.Layout(grid, robot.n)
     wrt_robot = is_traced(robot)

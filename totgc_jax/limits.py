@@ -159,9 +159,21 @@ class Limits:
             torque_peak=self.torque_peak * factor,
         )
 
-    def peak_only(self) -> Limits:
-        """Copy without RMS limits."""
-        return dataclasses.replace(self, velocity_rms={}, torque_rms={})
+    def peak_only(self, keep_structure: bool = False) -> Limits:
+        """The peak limits alone: a copy without RMS limits, or with ``keep_structure`` every RMS
+        limit set to its peak.
+
+        An RMS of |x| never exceeds the peak of |x|, so RMS limits at the peak cannot bind: the
+        problem is the peak-only one, with the pytree structure of ``self``, so that it reuses the
+        solver compiled for ``self`` instead of compiling a second problem (a minute on a 2-core CPU).
+        """
+        if not keep_structure:
+            return dataclasses.replace(self, velocity_rms={}, torque_rms={})
+        return dataclasses.replace(
+            self,
+            velocity_rms={k: np.asarray(self.velocity_peak, dtype=float) for k in self.velocity_rms},
+            torque_rms={k: np.asarray(self.torque_peak, dtype=float) for k in self.torque_rms},
+        )
 
     def _entries(self) -> list:
         """(label, array) of every limit: position, peaks, then RMS limits."""

@@ -96,7 +96,8 @@ class PlanResult:
         np.savez(path, **out)
 
 
-def _check_warm_start(warm_start) -> None:
+def check_warm_start(warm_start) -> None:
+    """Raise ValueError unless ``warm_start`` is one of plan's choices."""
     if not (isinstance(warm_start, bool) or warm_start == "coarse"):
         raise ValueError(f"warm_start must be True, False or 'coarse', got {warm_start!r}")
 
@@ -281,7 +282,7 @@ def plan_chunks(
     a memory-mapped array). ``progress`` shows a tqdm bar over the paths.
     """
     limits.validate(robot)
-    _check_warm_start(warm_start)
+    check_warm_start(warm_start)
     if np.ndim(W) != 3:
         raise ValueError(f"a batch of paths must have shape (B, N+1, n), got {np.shape(W)}")
     if chunk_size < 1:

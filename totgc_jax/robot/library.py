@@ -14,8 +14,6 @@ import os
 from pathlib import Path
 from typing import Mapping, Optional, Sequence
 
-import numpy as np
-
 from .model import Robot, robot_from_pinocchio
 
 #: built-in name -> (path inside example-robot-data's robots folder, joints kept or None for all)
