@@ -7,8 +7,9 @@
 ur5, limit set A of benchmarks/planner_vs_ipopt.py, random paths (seeded per cell). Per cell:
 (a) TOTG-C JAX one path per call (median over ``--single`` paths), (b) the ``--paths`` paths in
 one batched call (wall time / paths), (c) CasADi + IPOPT on ``--ipopt-paths`` of them; compile
-times apart (ahead of time). Each cell is written to benchmarks/results/raw/fig6_<w>x<k>.json as
-soon as it is done (a run can be resumed or split), ``report`` merges them into
+times apart (ahead of time). Each cell is written to benchmarks/results/raw/fig6_<w>x<k>.json, with
+the command that made it, as soon as it is done; a cell already there is skipped (``--force`` redoes
+it), so a run can be resumed or split. ``report`` merges the cells into
 benchmarks/results/fig6.{md,json,png}.
 """
 from __future__ import annotations
@@ -61,7 +62,7 @@ def run_cell(robot, limits, w: int, k: int, paths: int, single: int, n_ipopt: in
         r = solve_ipopt(robot, limits, P[i], k)
         ipopt.append(dict(T=r.T, success=bool(r.success), wall_s=r.wall_time))
     gaps = [(res[i].T - r["T"]) / r["T"] for i, r in enumerate(ipopt) if r["success"] and res[i].certified]
-    return dict(waypoints=w, intervals=k, paths=paths, compile_batch_s=compile_s[paths], compile_single_s=compile_s[1],
+    return dict(command="python " + " ".join(sys.argv), waypoints=w, intervals=k, paths=paths, compile_batch_s=compile_s[paths], compile_single_s=compile_s[1],
                 single_s=single_s, batch_wall_s=batch_s, batch_per_path_s=batch_s / paths,
                 certified=res.status.count("certified"), statuses=res.status, T=res.T.tolist(),
                 ipopt=ipopt, gaps=gaps, machine=machine())
@@ -72,33 +73,37 @@ def report():
     cells.sort(key=lambda c: (c["intervals"], c["waypoints"]))
     med = lambda xs: float(np.median(xs)) if len(xs) else None
     fmt = lambda x, f=".3g": "n/a" if x is None else format(x, f)
+    spread = lambda xs: f" [{min(xs):.3g}-{max(xs):.3g}]" if len(xs) > 1 else ""
     rows = []
     for c in cells:
         ip = [r["wall_s"] for r in c["ipopt"]]
         rows.append(dict(waypoints=c["waypoints"], intervals=c["intervals"], paths=c["paths"],
                          single_median_s=med(c["single_s"]), single_n=len(c["single_s"]),
+                         single_spread=spread(c["single_s"]), ipopt_spread=spread(ip),
                          batch_per_path_s=c["batch_per_path_s"], ipopt_median_s=med(ip), ipopt_n=len(ip),
                          certified=f"{c['certified']}/{c['paths']}",
                          gap_mean=float(np.mean(c["gaps"])) if c["gaps"] else None,
                          gap_max_abs=float(np.max(np.abs(c["gaps"]))) if c["gaps"] else None,
                          compile_batch_s=c["compile_batch_s"], compile_single_s=c["compile_single_s"]))
-    out = dict(command="python benchmarks/fig6_computation_time.py run ... && ... report",
+    commands = sorted({c.get("command", "(not recorded)") for c in cells})
+    out = dict(commands=commands,
                date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                versions=versions(), machine=cells[0]["machine"] if cells else None, rows=rows)
     (RESULTS / "fig6.json").write_text(json.dumps(out, indent=1))
     md = ["# Fig. 6: computation time per path against waypoints and intervals per segment (ur5, limit set A)", "",
-          "- command: `python benchmarks/fig6_computation_time.py run --waypoints ... --intervals ... "
-          "--paths P --single S --ipopt-paths I` then `... report`",
+          "- commands (each cell records its own), then `python benchmarks/fig6_computation_time.py report`:",
+          *[f"  - `{c}`" for c in commands],
           f"- date: {out['date']}; versions: {out['versions']}",
           f"- machine: {out['machine']['cores']} cores, {out['machine']['cpu']}" if cells else "- no cells",
           "- times are seconds per path: JAX single = one path per tg.plan call (median), JAX batched = one call "
-          "on all the cell's paths / paths, IPOPT = one path (median); compile times apart", "",
+          "on all the cell's paths / paths, IPOPT = one path (median); [min-max] over the paths timed; "
+          "compile times apart", "",
           "| waypoints | intervals | paths | JAX single (n) | JAX batched | IPOPT (n) | certified | gap mean / max | "
           "compile batch / single |",
           "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
-        md.append(f"| {r['waypoints']} | {r['intervals']} | {r['paths']} | {fmt(r['single_median_s'])} ({r['single_n']}) | "
-                  f"{fmt(r['batch_per_path_s'])} | {fmt(r['ipopt_median_s'])} ({r['ipopt_n']}) | {r['certified']} | "
+        md.append(f"| {r['waypoints']} | {r['intervals']} | {r['paths']} | {fmt(r['single_median_s'])}{r['single_spread']} ({r['single_n']}) | "
+                  f"{fmt(r['batch_per_path_s'])} | {fmt(r['ipopt_median_s'])}{r['ipopt_spread']} ({r['ipopt_n']}) | {r['certified']} | "
                   f"{fmt(None if r['gap_mean'] is None else 100 * r['gap_mean'])}% / "
                   f"{fmt(None if r['gap_max_abs'] is None else 100 * r['gap_max_abs'])}% | "
                   f"{r['compile_batch_s']:.0f} / {r['compile_single_s']:.0f} |")
@@ -137,6 +142,7 @@ def main(argv=None):
     ap.add_argument("--single", type=int, default=5)
     ap.add_argument("--ipopt-paths", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--force", action="store_true", help="redo cells already in benchmarks/results/raw")
     args = ap.parse_args(argv)
     if args.part == "report":
         return report()
@@ -151,8 +157,12 @@ def main(argv=None):
     (RESULTS / "raw").mkdir(parents=True, exist_ok=True)
     for k in args.intervals:
         for w in args.waypoints:
+            path = RESULTS / "raw" / f"fig6_{w:02d}x{k:02d}.json"
+            if path.exists() and not args.force:
+                print(f"{w} waypoints x {k}: in {path}, skipped (--force redoes it)", flush=True)
+                continue
             cell = run_cell(robot, limits, w, k, args.paths, args.single, args.ipopt_paths, args.seed)
-            (RESULTS / "raw" / f"fig6_{w:02d}x{k:02d}.json").write_text(json.dumps(cell, indent=1))
+            path.write_text(json.dumps(cell, indent=1))
             print(f"{w} waypoints x {k}: single {np.median(cell['single_s']) if cell['single_s'] else float('nan'):.2f}s, "
                   f"batched {cell['batch_per_path_s']:.2f}s/path, IPOPT "
                   f"{np.median([r['wall_s'] for r in cell['ipopt']]) if cell['ipopt'] else float('nan'):.2f}s, "
