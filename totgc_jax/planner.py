@@ -141,8 +141,9 @@ class Solution(NamedTuple):
     temperature: jax.Array  # (B,) smoothing temperature of the last outer iteration
     converged: jax.Array  # (B,) bool
     violation: jax.Array  # (B,) max scaled constraint violation
-    outer_iterations: jax.Array
-    inner_iterations: jax.Array
+    outer_iterations: jax.Array  # (B,) of the full problem
+    inner_iterations: jax.Array  # (B,) evaluations of the full problem
+    warm_start_evaluations: jax.Array  # (B, 2) evaluations of the coarse and full-grid peak-only stages (0: skipped)
 
 
 def _solve_alm(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALMOptions) -> alm.ALMResult:
@@ -158,19 +159,23 @@ def _peak_only_start(robot, limits, W, d0, grid: Grid, opts: alm.ALMOptions, ful
     RMS limits in ``limits``, on the full grid. With the coarse stage alone (and 150 evaluations per outer
     iteration), T on the first 20 set-B paths was 0.81% over IPOPT's on average, 3.9% at most; with both
     stages and ALMOptions' defaults, 0.12% and 0.46% (benchmarks/results/planner_vs_ipopt_ur5_B*.md).
+    Returns (x, evaluations (2,) of the two stages, 0 for a stage skipped).
     """
     peak = limits.peak_only()
     full = nlp.Layout(grid, robot.n)
     factor = grid.warm_start_factor()
     x = jnp.zeros(full.size, W.dtype)
+    evaluations = [jnp.asarray(0), jnp.asarray(0)]
     if factor > 1:
         coarse = nlp.Layout(grid.coarsen(factor), robot.n)
         r = _solve_alm(robot, coarse, peak, W, d0, jnp.zeros(coarse.size, W.dtype), opts)
         durations, V, u = nlp.decode(coarse, r.x, W, d0, peak)
         x = nlp.encode(full, durations, V, jnp.repeat(u, factor, axis=0), d0, peak)
+        evaluations[0] = r.inner_iterations
     if full_grid and (limits.velocity_rms or limits.torque_rms):
-        x = _solve_alm(robot, full, peak, W, d0, x, opts).x
-    return x
+        r = _solve_alm(robot, full, peak, W, d0, x, opts)
+        x, evaluations[1] = r.x, r.inner_iterations
+    return x, jnp.stack(evaluations)
 
 
 @functools.partial(jax.jit, static_argnames=("grid", "opts", "warm_start", "mesh"))
@@ -187,12 +192,12 @@ def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start:
     def one(Wp):
         d0 = nlp.initial_durations(Wp, limits)
         full = nlp.Layout(grid, robot.n)
-        x0 = jnp.zeros(full.size, Wp.dtype)
+        x0, warm = jnp.zeros(full.size, Wp.dtype), jnp.zeros(2, int)
         if warm_start:
-            x0 = _peak_only_start(robot, limits, Wp, d0, grid, opts, full_grid=warm_start != "coarse")
+            x0, warm = _peak_only_start(robot, limits, Wp, d0, grid, opts, full_grid=warm_start != "coarse")
         r = _solve_alm(robot, full, limits, Wp, d0, x0, opts)
         return Solution(r.x, d0, r.multipliers, r.temperature, r.converged, r.violation,
-                        r.outer_iterations, r.inner_iterations)
+                        r.outer_iterations, r.inner_iterations, warm)
 
     def solve(W):
         return jax.lax.map(one, W) if jax.default_backend() == "cpu" else jax.vmap(one)(W)
