@@ -8,7 +8,8 @@ ur5, limit set A of benchmarks/planner_vs_ipopt.py, random paths (seeded per cel
 (a) TOTG-C JAX one path per call (median over ``--single`` paths), (b) the ``--paths`` paths in
 one batched call (wall time / paths), (c) CasADi + IPOPT on ``--ipopt-paths`` of them; compile
 times apart (ahead of time). Each cell is written to benchmarks/results/raw/fig6_<w>x<k>.json, with
-the command that made it, as soon as it is done; a cell already there is skipped (``--force`` redoes
+the command that made it, as soon as it is done (each cell in its own process: one process that compiled
+the solvers of five cells ran out of LLVM's section memory); a cell already there is skipped (``--force`` redoes
 it), so a run can be resumed or split. ``report`` merges the cells into
 benchmarks/results/fig6.{md,json,png}.
 """
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import subprocess
 import sys
 import tempfile
 import time
@@ -146,6 +148,18 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.part == "report":
         return report()
+    cells = [(w, k) for k in args.intervals for w in args.waypoints]
+    if len(cells) > 1:  # one process per cell: a process that compiled ~10 solvers ran out of LLVM section memory
+        flags = ["--paths", args.paths, "--single", args.single, "--ipopt-paths", args.ipopt_paths, "--seed", args.seed]
+        for w, k in cells:
+            subprocess.run([sys.executable, __file__, "run", "--waypoints", str(w), "--intervals", str(k),
+                            *map(str, flags), *(["--force"] if args.force else [])], check=True)
+        return
+    (w, k), = cells
+    path = RESULTS / "raw" / f"fig6_{w:02d}x{k:02d}.json"
+    if path.exists() and not args.force:
+        print(f"{w} waypoints x {k}: in {path}, skipped (--force redoes it)", flush=True)
+        return
     import jax
 
     import totgc_jax as tg
@@ -155,18 +169,12 @@ def main(argv=None):
     robot = tg.load_robot("ur5")
     limits = limit_set(robot, "A")
     (RESULTS / "raw").mkdir(parents=True, exist_ok=True)
-    for k in args.intervals:
-        for w in args.waypoints:
-            path = RESULTS / "raw" / f"fig6_{w:02d}x{k:02d}.json"
-            if path.exists() and not args.force:
-                print(f"{w} waypoints x {k}: in {path}, skipped (--force redoes it)", flush=True)
-                continue
-            cell = run_cell(robot, limits, w, k, args.paths, args.single, args.ipopt_paths, args.seed)
-            path.write_text(json.dumps(cell, indent=1))
-            print(f"{w} waypoints x {k}: single {np.median(cell['single_s']) if cell['single_s'] else float('nan'):.2f}s, "
-                  f"batched {cell['batch_per_path_s']:.2f}s/path, IPOPT "
-                  f"{np.median([r['wall_s'] for r in cell['ipopt']]) if cell['ipopt'] else float('nan'):.2f}s, "
-                  f"{cell['certified']}/{cell['paths']} certified", flush=True)
+    cell = run_cell(robot, limits, w, k, args.paths, args.single, args.ipopt_paths, args.seed)
+    path.write_text(json.dumps(cell, indent=1))
+    print(f"{w} waypoints x {k}: single {np.median(cell['single_s']) if cell['single_s'] else float('nan'):.2f}s, "
+          f"batched {cell['batch_per_path_s']:.2f}s/path, IPOPT "
+          f"{np.median([r['wall_s'] for r in cell['ipopt']]) if cell['ipopt'] else float('nan'):.2f}s, "
+          f"{cell['certified']}/{cell['paths']} certified", flush=True)
 
 
 if __name__ == "__main__":
