@@ -88,7 +88,7 @@ def functions(pkg, robot, limits, layout, rho: float = 1e3, temperature: float =
 
     def states(x, W, d0):
         h, u, q, qd = nlp.motion(layout, x, W, d0, limits)
-        return (h, u, qd) + grid.node_states(q, qd, h, u)
+        return (h, u, qd) + grid.node_states(q, qd, h, u) + (grid.vertex_positions(q, qd, h),)
 
     def torque(qn, qdn, u):
         return dyn.inverse_dynamics(robot, qn, qdn, jnp.broadcast_to(u[:, None], qn.shape))
@@ -102,8 +102,8 @@ def functions(pkg, robot, limits, layout, rho: float = 1e3, temperature: float =
         merit=(jax.value_and_grad(merit), lambda x, lam, W, d0, s, tau: (x, lam, W, d0)),
         states=(states, lambda x, lam, W, d0, s, tau: (x, W, d0)),
         torque=(torque, lambda x, lam, W, d0, s, tau: (s[3], s[4], s[1])),
-        peak=(lambda qn, qd, u, tau: C.peak_constraints(limits, qn, qd, u, tau),
-              lambda x, lam, W, d0, s, tau: (s[3], s[2], s[1], tau)),
+        peak=(lambda qn, qv, qd, u, tau: C.peak_constraints(limits, qn, qv, qd, u, tau),
+              lambda x, lam, W, d0, s, tau: (s[3], s[5], s[2], s[1], tau)),
         rms=(rms, lambda x, lam, W, d0, s, tau: (s[0], s[4], tau, W)),
     )
 

@@ -72,6 +72,18 @@ def test_repeated_waypoint_is_a_stop(robot, limits, paths):
     assert np.all(np.abs(r.trajectory.qd[k1]) <= limits.acceleration_peak * 2e-3)
 
 
+def test_position_limit_holds_between_nodes(robot, limits):
+    """The elbow turns 0.40 rad from its limit at W[1] with 2 long intervals per segment: bounding the
+    position at the nodes alone left it 0.19% past the limit at the parabola's vertex (a random path
+    of benchmarks/streaming.py; the 12 of its first 1,000 paths that failed to certify all failed so)."""
+    W = np.array([[2.4817, 2.2646, -1.1223, -1.1506, -1.2621, 1.1843],
+                  [-1.1292, 1.4005, -2.7389, -2.1062, 2.5652, 0.2602],
+                  [0.6996, -1.7786, 2.4781, -0.3024, -1.2531, -1.1941]])
+    r = tg.plan(robot, limits, W, 2)
+    assert r.certified, r.reason
+    assert r.certificate.ratios["position"][2] <= 1.0 + 1e-6  # at the vertex, not only within the tolerance
+
+
 def test_float32_solve_certifies(robot, limits, paths):
     import jax.numpy as jnp
 

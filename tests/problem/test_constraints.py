@@ -5,7 +5,7 @@ import jax
 import jax.numpy as jnp
 
 from totgc_jax.problem import constraints as C
-from totgc_jax.problem.grid import NODE_FRACTIONS
+from totgc_jax.problem.grid import NODE_FRACTIONS, rollout, vertex_positions
 
 
 @pytest.fixture
@@ -53,3 +53,18 @@ def test_cell_integrals_match_boole(x64):
     x0, x1 = np.sqrt(cells[:, 0]), np.sqrt(cells[:, -1])
     L = np.repeat(np.asarray(h) / 2, 2)
     np.testing.assert_allclose(np.asarray(I)[:, 0], L * (x0**2 + x0 * x1 + x1**2) / 3, rtol=1e-12)
+
+
+def test_vertex_positions_are_the_extremes_between_knots(x64):
+    """Each interval's vertex position is its position's max (or min) where the velocity changes sign."""
+    rng = np.random.default_rng(3)
+    h = rng.uniform(0.1, 0.5, 40)
+    u = rng.uniform(1.0, 3.0, (40, 2)) * np.where(np.arange(40) % 4 < 2, 1.0, -1.0)[:, None]  # velocity oscillates
+    q, qd = rollout(jnp.zeros(2), jnp.asarray(h), jnp.asarray(u))
+    s = np.linspace(0.0, 1.0, 20001)[None, :, None] * h[:, None, None]
+    dense = np.asarray(q)[:-1, None] + np.asarray(qd)[:-1, None] * s + 0.5 * u[:, None] * s**2
+    turns = np.asarray(qd)[:-1] * np.asarray(qd)[1:] < 0
+    extreme = np.where(u > 0, dense.min(axis=1), dense.max(axis=1))
+    expected = np.where(turns, extreme, np.asarray(q)[:-1])
+    assert turns.sum() >= 10
+    np.testing.assert_allclose(vertex_positions(q, qd, jnp.asarray(h)), expected, atol=1e-8)

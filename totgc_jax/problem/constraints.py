@@ -38,13 +38,15 @@ def _two_sided(x, peak):
     return jnp.concatenate([(r - 1.0).ravel(), (-r - 1.0).ravel()])
 
 
-def peak_constraints(limits, q_nodes, qd_knots, u, tau_nodes):
-    """Position and torque at every node, velocity at every knot, acceleration per interval."""
+def peak_constraints(limits, q_nodes, q_vertex, qd_knots, u, tau_nodes):
+    """Position at every node and at each interval's parabola vertex (``grid.vertex_positions``, (M, n)),
+    torque at every node, velocity at every knot, acceleration per interval."""
     dt = u.dtype
     lo, hi = jnp.asarray(limits.position_lower, dt), jnp.asarray(limits.position_upper, dt)
     mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
     return jnp.concatenate([
         _two_sided(q_nodes - mid, half),
+        _two_sided(q_vertex - mid, half),
         _two_sided(qd_knots, jnp.asarray(limits.velocity_peak, dt)),
         _two_sided(u, jnp.asarray(limits.acceleration_peak, dt)),
         _two_sided(tau_nodes, jnp.asarray(limits.torque_peak, dt)),

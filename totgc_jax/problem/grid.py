@@ -117,6 +117,15 @@ def rollout(q0, h, u):
     return q, qd
 
 
+def vertex_positions(q, qd, h):
+    """Position (M, n) at the vertex of each interval's parabola where the velocity changes sign
+    inside the interval (the extreme position between nodes), else at the interval's start.
+    From knots q, qd (M+1, n) and interval lengths h (M,): q0 + (h/2) v0^2 / (v0 - v1)."""
+    v0, v1 = qd[:-1], qd[1:]
+    inside = v0 * v1 < 0
+    return q[:-1] + jnp.where(inside, 0.5 * h[:, None] * v0**2 / jnp.where(inside, v0 - v1, 1.0), 0.0)
+
+
 def node_states(q, qd, h, u):
     """Positions and velocities (M, 9, n) at the nodes NODE_FRACTIONS of every interval."""
     s = jnp.asarray(NODE_FRACTIONS, h.dtype)[None, :, None] * h[:, None, None]  # (M, 9, 1)

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 
 from ..robot.dynamics import gravity, inverse_dynamics
 from . import constraints as C
-from .grid import Grid, interval_lengths, node_states, project_accelerations, rollout
+from .grid import Grid, interval_lengths, node_states, project_accelerations, rollout, vertex_positions
 
 #: shortest segment duration (s)
 MIN_DURATION = 1e-3
@@ -75,7 +75,7 @@ def constraint_values(layout: Layout, x, W, d0, robot, limits, temperature):
     h, u, q, qd = motion(layout, x, W, d0, limits)
     qn, qdn = node_states(q, qd, h, u)
     tau = inverse_dynamics(robot, qn, qdn, jnp.broadcast_to(u[:, None], qn.shape))
-    g = [C.peak_constraints(limits, qn, qd, u, tau)]
+    g = [C.peak_constraints(limits, qn, vertex_positions(q, qd, h), qd, u, tau)]
     if limits.velocity_rms or limits.torque_rms:
         rest = gravity(robot, jnp.stack([W[0], W[-1]]))
         g.append(C.rms_constraints(limits, h, qdn, tau, rest[0], rest[1], temperature))
