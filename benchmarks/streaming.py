@@ -10,6 +10,7 @@ only T and the status are kept. Writes benchmarks/results/streaming.{md,json}.
 from __future__ import annotations
 
 import argparse
+import collections
 import datetime
 import json
 import sys
@@ -56,7 +57,7 @@ def main(argv=None):
     rss = np.array([t["rss_mb"] for t in trace])
     out = dict(command="python benchmarks/streaming.py " + " ".join(argv if argv is not None else sys.argv[1:]),
                date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), machine=machine(),
-               paths=args.paths, chunk_size=args.chunk_size, certified=status.count("certified"),
+               paths=args.paths, chunk_size=args.chunk_size, certified=status.count("certified"), statuses=dict(collections.Counter(status)),
                wall_s=trace[-1]["seconds"], trace=trace,
                rss_after_first_chunk_mb=float(rss[0]), rss_max_mb=float(rss.max()),
                rss_growth_after_second_chunk_mb=float(rss.max() - rss[min(1, len(rss) - 1)]))
@@ -68,6 +69,7 @@ def main(argv=None):
           f"- ur5, limit set A, {args.waypoints} waypoints, {args.intervals} intervals per segment; paths memory-mapped", "",
           "| figure | value |", "|---|---|",
           f"| certified | {out['certified']}/{args.paths} |",
+          f"| statuses | {out['statuses']} |",
           f"| wall time (s), including the one compile | {out['wall_s']:.1f} |",
           f"| RSS after the first chunk (MB) | {out['rss_after_first_chunk_mb']:.0f} |",
           f"| RSS max over all chunks (MB) | {out['rss_max_mb']:.0f} |",
