@@ -165,17 +165,17 @@ def _peak_only_start(robot, limits, W, d0, grid: Grid, opts: alm.ALMOptions, ful
     full = nlp.Layout(grid, robot.n)
     factor = grid.warm_start_factor()
     x = jnp.zeros(full.size, W.dtype)
-    evaluations = [jnp.asarray(0), jnp.asarray(0)]
+    coarse_evaluations = full_evaluations = jnp.asarray(0)
     if factor > 1:
         coarse = nlp.Layout(grid.coarsen(factor), robot.n)
         r = _solve_alm(robot, coarse, peak, W, d0, jnp.zeros(coarse.size, W.dtype), opts)
         durations, V, u = nlp.decode(coarse, r.x, W, d0, peak)
         x = nlp.encode(full, durations, V, jnp.repeat(u, factor, axis=0), d0, peak)
-        evaluations[0] = r.inner_iterations
+        coarse_evaluations = r.inner_iterations
     if full_grid and (limits.velocity_rms or limits.torque_rms):
         r = _solve_alm(robot, full, peak, W, d0, x, opts)
-        x, evaluations[1] = r.x, r.inner_iterations
-    return x, jnp.stack(evaluations)
+        x, full_evaluations = r.x, r.inner_iterations
+    return x, jnp.stack([coarse_evaluations, full_evaluations])
 
 
 @functools.partial(jax.jit, static_argnames=("grid", "opts", "warm_start", "mesh"))
