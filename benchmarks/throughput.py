@@ -6,13 +6,18 @@ ur5, limit set A of benchmarks/planner_vs_ipopt.py, random paths (seeded) of ``-
 waypoints and ``--intervals`` intervals per segment. Every (batch size, dtype) runs in its own
 subprocess, so its peak memory (max RSS) is its own; compile time is measured ahead of time and
 reported apart from the solve (one ``tg.plan`` call, the compiled program loaded from a fresh
-persistent cache). IPOPT solves ``--ipopt-paths`` of the same paths sequentially in this run.
+persistent cache). IPOPT solves ``--ipopt-paths`` of the same paths sequentially in this run. ``--host-devices 1 2``
+repeats every case with the CPU split into that many XLA devices (tg.plan shards the paths over them):
+
+    python benchmarks/throughput.py --waypoints 4 --intervals 5 --batch-sizes 20 --dtypes float64 \
+        --host-devices 1 2 --ipopt-paths 3 --name throughput_devices
 Writes benchmarks/results/<name>.{md,json} (``--name``, default throughput).
 """
 from __future__ import annotations
 
 import argparse
 import datetime
+import itertools
 import json
 import os
 import platform
@@ -47,9 +52,11 @@ def one_case(B: int, dtype: str, waypoints: int, intervals: int, seed: int, robo
     P = random_paths(robot, limits, "A", B, waypoints, seed)
     dt = jnp.float64 if dtype == "float64" else jnp.float32
     grid = Grid.make(intervals, waypoints - 1)
+    devices = jax.local_devices()  # several with --host-devices: tg.plan shards the paths over them
+    mesh = jax.sharding.Mesh(np.array(devices), ("paths",)) if len(devices) > 1 else None
     t0 = time.perf_counter()
     with jax.enable_x64(dt == jnp.float64):
-        planner._solve_batch.lower(robot, limits, jnp.asarray(P, dt), grid, ALMOptions(), True).compile()
+        planner._solve_batch.lower(robot, limits, jnp.asarray(P, dt), grid, ALMOptions(), True, mesh).compile()
     compile_s = time.perf_counter() - t0
     tg.plan(robot, limits, P[:1], intervals, dtype=dt, chunk_size=1)  # certifier compile, not timed
     t0 = time.perf_counter()
@@ -78,6 +85,9 @@ def main(argv=None):
     ap.add_argument("--intervals", type=int, default=10)
     ap.add_argument("--ipopt-paths", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--host-devices", type=int, nargs="+", default=[1],
+                    help="CPU devices to split the cores into (XLA_FLAGS=--xla_force_host_platform_device_count); "
+                         "batch sizes must be multiples")
     ap.add_argument("--name", default="throughput")
     ap.add_argument("--budget", type=float, default=None,
                     help="seconds: skip the larger batch sizes once a case took more than a quarter of it")
@@ -88,24 +98,25 @@ def main(argv=None):
         print(json.dumps(one_case(int(B), dtype, args.waypoints, args.intervals, args.seed, args.robot)))
         return
     cases, start = [], time.perf_counter()
-    for dtype in args.dtypes:
-        for B in args.batch_sizes:
-            if args.budget and cases and (cases[-1]["compile_s"] + cases[-1]["wall_s"] > args.budget / 4
-                                          or time.perf_counter() - start > args.budget):
-                print(f"B={B} {dtype}: skipped (time budget)", flush=True)
-                continue
-            cmd = [sys.executable, __file__, "--case", f"{B},{dtype}", "--robot", args.robot,
-                   "--waypoints", str(args.waypoints), "--intervals", str(args.intervals), "--seed", str(args.seed)]
-            out = subprocess.run(cmd, capture_output=True, text=True)
-            if out.returncode:
-                print(out.stderr[-2000:], file=sys.stderr)
-                raise SystemExit(f"case B={B} {dtype} failed")
-            case = json.loads(out.stdout.strip().splitlines()[-1])
-            case["certified_per_s"] = case["certified"] / case["wall_s"]
-            cases.append(case)
-            print(f"B={B:5d} {dtype}: compile {case['compile_s']:.1f}s, plan {case['wall_s']:.1f}s, "
-                  f"{case['certified']}/{B} certified, {case['certified_per_s']:.3f} certified paths/s, "
-                  f"max RSS {case['max_rss_mb']:.0f} MB", flush=True)
+    for devices, dtype, B in itertools.product(args.host_devices, args.dtypes, args.batch_sizes):
+        if args.budget and cases and (cases[-1]["compile_s"] + cases[-1]["wall_s"] > args.budget / 4
+                                      or time.perf_counter() - start > args.budget):
+            print(f"B={B} {dtype}: skipped (time budget)", flush=True)
+            continue
+        cmd = [sys.executable, __file__, "--case", f"{B},{dtype}", "--robot", args.robot,
+               "--waypoints", str(args.waypoints), "--intervals", str(args.intervals), "--seed", str(args.seed)]
+        env = dict(os.environ, XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} "
+                   f"--xla_force_host_platform_device_count={devices}".strip())
+        out = subprocess.run(cmd, capture_output=True, text=True, env=env)
+        if out.returncode:
+            print(out.stderr[-2000:], file=sys.stderr)
+            raise SystemExit(f"case B={B} {dtype} failed")
+        case = json.loads(out.stdout.strip().splitlines()[-1])
+        case["certified_per_s"] = case["certified"] / case["wall_s"]
+        cases.append(case)
+        print(f"B={B:5d} {dtype} on {len(case['devices'])} device(s): compile {case['compile_s']:.1f}s, plan {case['wall_s']:.1f}s, "
+              f"{case['certified']}/{B} certified, {case['certified_per_s']:.3f} certified paths/s, "
+              f"max RSS {case['max_rss_mb']:.0f} MB", flush=True)
     ipopt = []
     if args.ipopt_paths:
         import totgc_jax as tg
@@ -135,13 +146,12 @@ def main(argv=None):
     md = [f"# Throughput: {args.robot}, {args.waypoints} waypoints, {args.intervals} intervals per segment", "",
           f"- command: `{out['command']}`", f"- date: {out['date']}",
           f"- machine: {out['machine']['cores']} cores, {out['machine']['cpu']}, load average at end "
-          f"{', '.join(f'{x:.1f}' for x in out['machine']['load_average'])}; devices "
-          f"{cases[0]['devices'] if cases else []}",
+          f"{', '.join(f'{x:.1f}' for x in out['machine']['load_average'])}",
           f"- IPOPT (sequential, same run): {len(ipopt)} paths, {fmt(ipopt_rate)} certified paths/s", "",
-          "| dtype | B | compile (s) | plan (s) | certified | certified paths/s | x IPOPT | max gap to IPOPT | max RSS (MB) |",
-          "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+          "| devices | dtype | B | compile (s) | plan (s) | certified | certified paths/s | x IPOPT | max gap to IPOPT | max RSS (MB) |",
+          "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for c in cases:
-        md.append(f"| {c['dtype']} | {c['B']} | {c['compile_s']:.1f} | {c['wall_s']:.1f} | {c['certified']}/{c['B']} | "
+        md.append(f"| {len(c['devices'])} | {c['dtype']} | {c['B']} | {c['compile_s']:.1f} | {c['wall_s']:.1f} | {c['certified']}/{c['B']} | "
                   f"{c['certified_per_s']:.3f} | {fmt(c['ratio_to_ipopt'])} | "
                   f"{fmt(None if c['gap_max_abs'] is None else 100 * c['gap_max_abs'])}% | {c['max_rss_mb']:.0f} |")
     (RESULTS / f"{args.name}.md").write_text("\n".join(md) + "\n")
