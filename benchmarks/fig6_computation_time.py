@@ -70,6 +70,11 @@ def run_cell(robot, limits, w: int, k: int, paths: int, single: int, n_ipopt: in
                 ipopt=ipopt, gaps=gaps, machine=machine())
 
 
+def cell_file(w: int, k: int) -> Path:
+    """The raw result of the cell of w waypoints and k intervals per segment."""
+    return RESULTS / "raw" / f"fig6_{w:02d}x{k:02d}.json"
+
+
 def report():
     cells = [json.loads(f.read_text()) for f in sorted((RESULTS / "raw").glob("fig6_*.json"))]
     cells.sort(key=lambda c: (c["intervals"], c["waypoints"]))
@@ -148,18 +153,22 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.part == "report":
         return report()
-    cells = [(w, k) for k in args.intervals for w in args.waypoints]
-    if len(cells) > 1:  # one process per cell: a process that compiled ~10 solvers ran out of LLVM section memory
+    todo = []
+    for k in args.intervals:
+        for w in args.waypoints:
+            if cell_file(w, k).exists() and not args.force:
+                print(f"{w} waypoints x {k}: in {cell_file(w, k)}, skipped (--force redoes it)", flush=True)
+            else:
+                todo.append((w, k))
+    if len(todo) > 1:  # one process per cell: a process that compiled ~10 solvers ran out of LLVM section memory
         flags = ["--paths", args.paths, "--single", args.single, "--ipopt-paths", args.ipopt_paths, "--seed", args.seed]
-        for w, k in cells:
+        for w, k in todo:
             subprocess.run([sys.executable, __file__, "run", "--waypoints", str(w), "--intervals", str(k),
                             *map(str, flags), *(["--force"] if args.force else [])], check=True)
         return
-    (w, k), = cells
-    path = RESULTS / "raw" / f"fig6_{w:02d}x{k:02d}.json"
-    if path.exists() and not args.force:
-        print(f"{w} waypoints x {k}: in {path}, skipped (--force redoes it)", flush=True)
+    if not todo:
         return
+    (w, k), = todo
     import jax
 
     import totgc_jax as tg
@@ -170,7 +179,7 @@ def main(argv=None):
     limits = limit_set(robot, "A")
     (RESULTS / "raw").mkdir(parents=True, exist_ok=True)
     cell = run_cell(robot, limits, w, k, args.paths, args.single, args.ipopt_paths, args.seed)
-    path.write_text(json.dumps(cell, indent=1))
+    cell_file(w, k).write_text(json.dumps(cell, indent=1))
     print(f"{w} waypoints x {k}: single {np.median(cell['single_s']) if cell['single_s'] else float('nan'):.2f}s, "
           f"batched {cell['batch_per_path_s']:.2f}s/path, IPOPT "
           f"{np.median([r['wall_s'] for r in cell['ipopt']]) if cell['ipopt'] else float('nan'):.2f}s, "

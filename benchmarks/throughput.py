@@ -58,7 +58,7 @@ def one_case(B: int, dtype: str, waypoints: int, intervals: int, seed: int, robo
     with jax.enable_x64(dt == jnp.float64):
         planner._solve_batch.lower(robot, limits, jnp.asarray(P, dt), grid, ALMOptions(), True, mesh).compile()
     compile_s = time.perf_counter() - t0
-    tg.plan(robot, limits, P[:1], intervals, dtype=dt, chunk_size=1)  # certifier compile, not timed
+    tg.plan(robot, limits, P[:1], intervals, dtype=dt, chunk_size=1)  # warm-up: float64 rebuild compiled (one path solved), not timed
     t0 = time.perf_counter()
     res = tg.plan(robot, limits, P, intervals, dtype=dt)
     wall = time.perf_counter() - t0
