@@ -67,7 +67,7 @@ def run_cell(robot, limits, w: int, k: int, paths: int, single: int, n_ipopt: in
     return dict(command="python " + " ".join(sys.argv), waypoints=w, intervals=k, paths=paths, compile_batch_s=compile_s[paths], compile_single_s=compile_s[1],
                 single_s=single_s, batch_wall_s=batch_s, batch_per_path_s=batch_s / paths,
                 certified=res.status.count("certified"), statuses=res.status, T=res.T.tolist(),
-                ipopt=ipopt, gaps=gaps, machine=machine())
+                ipopt=ipopt, gaps=gaps, machine=machine(), commit=versions()["commit"])
 
 
 def cell_file(w: int, k: int) -> Path:
@@ -91,7 +91,8 @@ def report():
                          certified=f"{c['certified']}/{c['paths']}",
                          gap_mean=float(np.mean(c["gaps"])) if c["gaps"] else None,
                          gap_max_abs=float(np.max(np.abs(c["gaps"]))) if c["gaps"] else None,
-                         compile_batch_s=c["compile_batch_s"], compile_single_s=c["compile_single_s"]))
+                         compile_batch_s=c["compile_batch_s"], compile_single_s=c["compile_single_s"],
+                         commit=c.get("commit", "not recorded")))
     commands = sorted({c.get("command", "(not recorded)") for c in cells})
     out = dict(commands=commands,
                date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
@@ -104,16 +105,16 @@ def report():
           f"- machine: {out['machine']['cores']} cores, {out['machine']['cpu']}" if cells else "- no cells",
           "- times are seconds per path: JAX single = one path per tg.plan call (median), JAX batched = one call "
           "on all the cell's paths / paths, IPOPT = one path (median); [min-max] over the paths timed; "
-          "compile times apart", "",
+          "compile times apart; code = the totgc_jax commit the cell ran", "",
           "| waypoints | intervals | paths | JAX single (n) | JAX batched | IPOPT (n) | certified | gap mean / max | "
-          "compile batch / single |",
-          "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+          "compile batch / single | code |",
+          "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     for r in rows:
         md.append(f"| {r['waypoints']} | {r['intervals']} | {r['paths']} | {fmt(r['single_median_s'])}{r['single_spread']} ({r['single_n']}) | "
                   f"{fmt(r['batch_per_path_s'])} | {fmt(r['ipopt_median_s'])}{r['ipopt_spread']} ({r['ipopt_n']}) | {r['certified']} | "
                   f"{fmt(None if r['gap_mean'] is None else 100 * r['gap_mean'])}% / "
                   f"{fmt(None if r['gap_max_abs'] is None else 100 * r['gap_max_abs'])}% | "
-                  f"{r['compile_batch_s']:.0f} / {r['compile_single_s']:.0f} |")
+                  f"{r['compile_batch_s']:.0f} / {r['compile_single_s']:.0f} | {r['commit']} |")
     (RESULTS / "fig6.md").write_text("\n".join(md) + "\n")
     print("\n".join(md))
     import matplotlib

@@ -30,6 +30,7 @@ import datetime
 import json
 import os
 import platform
+import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -113,12 +114,24 @@ def machine() -> dict:
     return dict(cores=os.cpu_count(), cpu=cpu, load_average=os.getloadavg())
 
 
+def source_commit() -> str:
+    """The git commit of the imported totgc_jax sources (``git describe --always --dirty``), or 'unknown'."""
+    root = Path(tg.__file__).resolve().parents[1]
+    try:
+        out = subprocess.run(["git", "-C", str(root), "describe", "--always", "--dirty"],
+                             capture_output=True, text=True, timeout=30).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        out = ""
+    return out or "unknown"
+
+
 def versions() -> dict:
     import casadi
     import jax
 
-    return dict(totgc_jax=tg.__version__ if hasattr(tg, "__version__") else "dev", jax=jax.__version__,
-                casadi=casadi.__version__, numpy=np.__version__, python=platform.python_version())
+    return dict(totgc_jax=tg.__version__ if hasattr(tg, "__version__") else "dev", commit=source_commit(),
+                jax=jax.__version__, casadi=casadi.__version__, numpy=np.__version__,
+                python=platform.python_version())
 
 
 def stem(args, count: bool = True) -> str:
