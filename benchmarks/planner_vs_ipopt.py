@@ -115,14 +115,16 @@ def machine() -> dict:
 
 
 def source_commit() -> str:
-    """The git commit of the imported totgc_jax sources (``git describe --always --dirty``), or 'unknown'."""
+    """The git commit of the imported totgc_jax sources, '+modified' if the package or the benchmark
+    scripts differ from it (results files are not counted), or 'unknown' outside a git checkout."""
     root = Path(tg.__file__).resolve().parents[1]
+    git = lambda *a: subprocess.run(["git", "-C", str(root), *a], capture_output=True, text=True, timeout=30)
     try:
-        out = subprocess.run(["git", "-C", str(root), "describe", "--always", "--dirty"],
-                             capture_output=True, text=True, timeout=30).stdout.strip()
+        commit = git("rev-parse", "--short", "HEAD").stdout.strip()
+        changed = git("status", "--porcelain", "--untracked-files=no", "--", "totgc_jax", "benchmarks/*.py").stdout.strip()
     except (OSError, subprocess.SubprocessError):
-        out = ""
-    return out or "unknown"
+        return "unknown"
+    return (commit + ("+modified" if changed else "")) if commit else "unknown"
 
 
 def versions() -> dict:
