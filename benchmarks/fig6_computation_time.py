@@ -92,7 +92,7 @@ def report():
                          gap_mean=float(np.mean(c["gaps"])) if c["gaps"] else None,
                          gap_max_abs=float(np.max(np.abs(c["gaps"]))) if c["gaps"] else None,
                          compile_batch_s=c["compile_batch_s"], compile_single_s=c["compile_single_s"],
-                         commit=c.get("commit", "not recorded")))
+                         commit=c.get("commit", "not recorded"), load=c["machine"]["load_average"]))
     commands = sorted({c.get("command", "(not recorded)") for c in cells})
     out = dict(commands=commands,
                date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
@@ -105,16 +105,18 @@ def report():
           f"- machine: {out['machine']['cores']} cores, {out['machine']['cpu']}" if cells else "- no cells",
           "- times are seconds per path: JAX single = one path per tg.plan call (median), JAX batched = one call "
           "on all the cell's paths / paths, IPOPT = one path (median); [min-max] over the paths timed; "
-          "compile times apart; code = the totgc_jax commit the cell ran", "",
+          "compile times apart; load = the 1, 5 and 15 min load averages at the cell's end (other jobs on the 2 cores "
+          "slow JAX, which uses both cores when it has them, more than single-threaded IPOPT); code = the totgc_jax "
+          "commit the cell ran", "",
           "| waypoints | intervals | paths | JAX single (n) | JAX batched | IPOPT (n) | certified | gap mean / max | "
-          "compile batch / single | code |",
-          "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+          "compile batch / single | load | code |",
+          "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|"]
     for r in rows:
         md.append(f"| {r['waypoints']} | {r['intervals']} | {r['paths']} | {fmt(r['single_median_s'])}{r['single_spread']} ({r['single_n']}) | "
                   f"{fmt(r['batch_per_path_s'])} | {fmt(r['ipopt_median_s'])}{r['ipopt_spread']} ({r['ipopt_n']}) | {r['certified']} | "
                   f"{fmt(None if r['gap_mean'] is None else 100 * r['gap_mean'])}% / "
                   f"{fmt(None if r['gap_max_abs'] is None else 100 * r['gap_max_abs'])}% | "
-                  f"{r['compile_batch_s']:.0f} / {r['compile_single_s']:.0f} | {r['commit']} |")
+                  f"{r['compile_batch_s']:.0f} / {r['compile_single_s']:.0f} | {', '.join(f'{x:.1f}' for x in r['load'])} | {r['commit']} |")
     (RESULTS / "fig6.md").write_text("\n".join(md) + "\n")
     print("\n".join(md))
     import matplotlib
