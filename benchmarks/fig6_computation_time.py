@@ -124,7 +124,7 @@ def report():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, ax = plt.subplots(figsize=(10, 4.5))
     for k, color in zip(sorted({r["intervals"] for r in rows}), ["C0", "C1", "C2", "C3"]):
         sel = [r for r in rows if r["intervals"] == k]
         x = [r["waypoints"] for r in sel]
@@ -138,7 +138,7 @@ def report():
     ax.set_ylabel("computation time per path (s)")
     ax.set_title("TOTG-C computation time (ur5, limit set A)")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, ncol=1, loc="upper left")
+    ax.legend(fontsize=7, ncol=1, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside the axes, off the data
     fig.tight_layout()
     fig.savefig(RESULTS / "fig6.png", dpi=120)
 
