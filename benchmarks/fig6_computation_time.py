@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from planner_vs_ipopt import limit_set, machine, random_paths, versions  # noqa: E402
+from planner_vs_ipopt import limit_set, machine, random_paths, source_commit, versions  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 
@@ -67,7 +67,7 @@ def run_cell(robot, limits, w: int, k: int, paths: int, single: int, n_ipopt: in
     return dict(command="python " + " ".join(sys.argv), waypoints=w, intervals=k, paths=paths, compile_batch_s=compile_s[paths], compile_single_s=compile_s[1],
                 single_s=single_s, batch_wall_s=batch_s, batch_per_path_s=batch_s / paths,
                 certified=res.status.count("certified"), statuses=res.status, T=res.T.tolist(),
-                ipopt=ipopt, gaps=gaps, machine=machine(), commit=versions()["commit"])
+                ipopt=ipopt, gaps=gaps, machine=machine(), commit=source_commit())
 
 
 def cell_file(w: int, k: int) -> Path:

@@ -20,7 +20,6 @@ import datetime
 import itertools
 import json
 import os
-import platform
 import resource
 import subprocess
 import sys
@@ -67,15 +66,6 @@ def one_case(B: int, dtype: str, waypoints: int, intervals: int, seed: int, robo
                 max_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
 
 
-def machine() -> dict:
-    cpu = platform.machine()
-    try:
-        cpu = next(l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    return dict(cores=os.cpu_count(), cpu=cpu, load_average=os.getloadavg())
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robot", default="ur5")
@@ -117,10 +107,11 @@ def main(argv=None):
         print(f"B={B:5d} {dtype} on {len(case['devices'])} device(s): compile {case['compile_s']:.1f}s, plan {case['wall_s']:.1f}s, "
               f"{case['certified']}/{B} certified, {case['certified_per_s']:.3f} certified paths/s, "
               f"max RSS {case['max_rss_mb']:.0f} MB", flush=True)
+    from planner_vs_ipopt import limit_set, machine, random_paths, versions  # imports jax: only here, after the cases
+
     ipopt = []
     if args.ipopt_paths:
         import totgc_jax as tg
-        from planner_vs_ipopt import limit_set, random_paths
         from totgc_jax.baselines.ipopt import solve_ipopt
 
         robot = tg.load_robot(args.robot)
@@ -138,7 +129,7 @@ def main(argv=None):
         c["ratio_to_ipopt"] = c["certified_per_s"] / ipopt_rate if ipopt_rate else None
     out = dict(command="python benchmarks/throughput.py " + " ".join(argv if argv is not None else sys.argv[1:]),
                date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-               machine=machine(), robot=args.robot, waypoints=args.waypoints, intervals=args.intervals,
+               machine=machine(), versions=versions(), robot=args.robot, waypoints=args.waypoints, intervals=args.intervals,
                cases=cases, ipopt=dict(runs=ipopt, certified_per_s=ipopt_rate))
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / f"{args.name}.json").write_text(json.dumps(out, indent=1))
@@ -147,6 +138,7 @@ def main(argv=None):
           f"- command: `{out['command']}`", f"- date: {out['date']}",
           f"- machine: {out['machine']['cores']} cores, {out['machine']['cpu']}, load average at end "
           f"{', '.join(f'{x:.1f}' for x in out['machine']['load_average'])}",
+          f"- versions: {out['versions']}",
           f"- IPOPT (sequential, same run): {len(ipopt)} paths, {fmt(ipopt_rate)} certified paths/s", "",
           "| devices | dtype | B | compile (s) | plan (s) | certified | certified paths/s | x IPOPT | max gap to IPOPT | max RSS (MB) |",
           "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
