@@ -1,9 +1,9 @@
 """Peak and continuous (RMS) constraint values of a discretised trajectory.
 
 Every function returns constraint values ``g`` scaled by their limit, feasible
-where ``g <= 0`` (see docs/constraint-model.md). Inputs are the knot states
-(M+1, n), interval lengths h (M,), accelerations u (M, n) and the node states
-of ``grid.node_states`` (M, 9, n).
+where ``g <= 0`` (see docs/constraint-model.md). Inputs are interval lengths h (M,),
+accelerations u (M, n) and the states at the 9 nodes of every interval (M, 9, n,
+``grid.segment_nodes``).
 """
 from __future__ import annotations
 
@@ -53,14 +53,13 @@ def peak_constraints(limits, q_nodes, q_vertex, qd_knots, u, tau_nodes):
     ])
 
 
-def cell_squares(x_nodes):
-    """x^2 at the 5 nodes of each half interval (cell), (2M, 5, n), from nodes (M, 9, n)."""
-    f = x_nodes**2
-    return jnp.stack([f[:, 0:5], f[:, 4:9]], axis=1).reshape(-1, 5, x_nodes.shape[-1])
+def cells(f_nodes):
+    """Values at the 5 nodes of each half interval (cell), (2M, 5, n), from the 9 nodes of each interval (M, 9, n)."""
+    return jnp.stack([f_nodes[:, 0:5], f_nodes[:, 4:9]], axis=1).reshape(-1, 5, f_nodes.shape[-1])
 
 
 def cell_integrals(h, f_cells):
-    """Integral of x^2 over each cell (2M, n) by Boole's rule; f_cells (2M, 5, n) from cell_squares."""
+    """Integral of x^2 over each cell (2M, n) by Boole's rule; f_cells (2M, 5, n): x^2 at the cells' nodes (``cells``)."""
     return jnp.einsum("cjn,j->cn", f_cells, jnp.asarray(_BOOLE, f_cells.dtype)) * jnp.repeat(0.5 * h, 2)[:, None]
 
 
@@ -123,19 +122,21 @@ def window_mean_squares(h, f_cells, rest_start, rest_end, w, temperature):
     return jnp.concatenate([after - F_nodes, F_nodes - before]) / w
 
 
-def rms_constraints(limits, h, qd_nodes, tau_nodes, tau_rest_start, tau_rest_end, temperature):
+def rms_constraints(limits, h, qd2_nodes, tau2_nodes, tau_rest_start, tau_rest_end, temperature):
     """Whole-trajectory and window RMS constraints for velocity and torque, flattened.
 
-    Velocity and torque windows of the same length are evaluated together (their joints side by
-    side: the windows' cells and overlaps depend only on h).
+    qd2_nodes, tau2_nodes (M, 9, n): squared velocity and torque at the nodes; tau_rest_start /
+    tau_rest_end (n,): the torque at rest before 0 and after T. Velocity and torque windows of
+    the same length are evaluated together (their joints side by side: the windows' cells and
+    overlaps depend only on h).
     """
     dt = h.dtype
     T = jnp.sum(h)
     zero = jnp.zeros_like(tau_rest_start)
     # (limits by key, x^2 at the nodes of every cell, x at rest before 0, after T)
-    signals = [(rms, cell_squares(x), rest0, restN) for rms, x, rest0, restN in (
-        (limits.velocity_rms, qd_nodes, zero, zero),
-        (limits.torque_rms, tau_nodes, tau_rest_start, tau_rest_end),
+    signals = [(rms, cells(f), rest0, restN) for rms, f, rest0, restN in (
+        (limits.velocity_rms, qd2_nodes, zero, zero),
+        (limits.torque_rms, tau2_nodes, tau_rest_start, tau_rest_end),
     ) if rms]
     windows = {}  # (signal, key) -> mean squares (2 (8M+1), n)
     for key in sorted({key for rms, *_ in signals for key in rms if key != "whole"}):

@@ -1,8 +1,8 @@
 """The time grid: segment durations -> intervals, the double-integrator rollout and
 the projection of accelerations onto the waypoint / rest equalities.
 
-A path of N segments has ``M_i`` equal intervals in segment i (``Grid``). Within
-a segment every interval has length ``h_i = Delta_t_i / M_i``. The accelerations
+A path of N segments has ``m`` equal intervals in every segment (``Grid``). Within
+segment i every interval has length ``h_i = Delta_t_i / m``. The accelerations
 of segment i must bring the state from ``(W_{i-1}, V_{i-1})`` to ``(W_i, V_i)``:
 
     sum_k u_k h_i                               = V_i - V_{i-1}
@@ -11,7 +11,9 @@ of segment i must bring the state from ``(W_{i-1}, V_{i-1})`` to ``(W_i, V_i)``:
 Divided by ``h_i`` and ``h_i^2`` these rows no longer depend on the durations, so
 the orthogonal projection onto them is a constant 2x2 solve per segment. With the
 waypoint velocities V (V_0 = V_N = 0) as free variables, every segment is
-projected independently: all segments at once, no loop over knots.
+projected and rolled out independently of the others (``segment_nodes``, vmapped over
+the segments): the node states of a segment depend only on its own duration, its
+two waypoint velocities and its own accelerations.
 """
 from __future__ import annotations
 
@@ -27,7 +29,7 @@ NODE_FRACTIONS = np.linspace(0.0, 1.0, 9)
 
 @dataclasses.dataclass(frozen=True)
 class Grid:
-    """Static interval structure of a path: ``intervals`` holds M_i for each segment (>= 2)."""
+    """Static interval structure of a path: ``intervals`` holds the intervals of each segment (equal, >= 2)."""
 
     intervals: tuple
 
@@ -41,11 +43,18 @@ class Grid:
             raise ValueError(f"intervals_per_segment has {len(intervals)} entries for {n_segments} segments")
         if min(intervals) < 2:
             raise ValueError("intervals_per_segment must be >= 2 (one interval cannot meet both the waypoint and its velocity)")
+        if len(set(intervals)) > 1:
+            raise ValueError(f"intervals_per_segment must be the same for every segment, got {intervals}")
         return Grid(intervals)
 
     @property
     def N(self) -> int:
         return len(self.intervals)
+
+    @property
+    def m(self) -> int:
+        """Intervals per segment."""
+        return self.intervals[0]
 
     @property
     def M(self) -> int:
@@ -81,54 +90,38 @@ def interval_lengths(grid: Grid, durations):
     return durations[grid.segment] / jnp.asarray(grid.intervals, durations.dtype)[grid.segment]
 
 
-def _projection_rows(grid: Grid, dtype):
-    """Dimensionless constraint rows a1 = 1, a2 = M_i - k - 1/2 (M,) and the inverse Gram (N, 2, 2)."""
-    m = np.asarray(grid.intervals, float)
-    a2 = m[grid.segment] - grid.local - 0.5
-    s2 = np.array([np.sum(a2[grid.segment == i]) for i in range(grid.N)])
-    s22 = np.array([np.sum(a2[grid.segment == i] ** 2) for i in range(grid.N)])
-    gram = np.stack([np.stack([m, s2], -1), np.stack([s2, s22], -1)], -2)
+def _projection_rows(m: int, dtype):
+    """Dimensionless rows a2 = m - k - 1/2 (m,) of a segment of m intervals, and the inverse Gram (2, 2)."""
+    a2 = m - np.arange(m) - 0.5
+    gram = np.array([[m, a2.sum()], [a2.sum(), (a2**2).sum()]])
     return jnp.asarray(a2, dtype), jnp.asarray(np.linalg.inv(gram), dtype)
 
 
-def project_accelerations(grid: Grid, W, V, durations, u):
-    """Closest accelerations to ``u`` (M, n) that pass the waypoints W (N+1, n) with velocities V (N+1, n).
-
-    V[0] and V[N] are the start and end velocities (0 for a rest-to-rest path).
-    """
-    dtype = u.dtype
-    a2, gram_inv = _projection_rows(grid, dtype)
-    seg = grid.segment
-    h = durations / jnp.asarray(grid.intervals, dtype)  # (N,)
-    b1 = (V[1:] - V[:-1]) / h[:, None]  # (N, n)
-    b2 = (W[1:] - W[:-1] - V[:-1] * durations[:, None]) / (h**2)[:, None]
-    r1 = jnp.zeros_like(b1).at[seg].add(u) - b1
-    r2 = jnp.zeros_like(b2).at[seg].add(u * a2[:, None]) - b2
-    lam = jnp.einsum("sij,jsn->isn", gram_inv, jnp.stack([r1, r2]))  # (2, N, n)
-    return u - lam[0][seg] - lam[1][seg] * a2[:, None]
-
-
-def rollout(q0, h, u):
-    """Knot positions and velocities (M+1, n) of the double integrator from rest at q0."""
-    dq = jnp.cumsum(u * h[:, None], axis=0)
-    qd = jnp.concatenate([jnp.zeros_like(q0)[None], dq], axis=0)
-    step = qd[:-1] * h[:, None] + 0.5 * u * (h**2)[:, None]
-    q = q0[None] + jnp.concatenate([jnp.zeros_like(q0)[None], jnp.cumsum(step, axis=0)], axis=0)
-    return q, qd
-
-
-def vertex_positions(q, qd, h):
-    """Position (M, n) at the vertex of each interval's parabola where the velocity changes sign
-    inside the interval (the extreme position between nodes), else at the interval's start.
-    From knots q, qd (M+1, n) and interval lengths h (M,): q0 + (h/2) v0^2 / (v0 - v1)."""
-    v0, v1 = qd[:-1], qd[1:]
-    inside = v0 * v1 < 0
-    return q[:-1] + jnp.where(inside, 0.5 * h[:, None] * v0**2 / jnp.where(inside, v0 - v1, 1.0), 0.0)
-
-
-def node_states(q, qd, h, u):
-    """Positions and velocities (M, 9, n) at the nodes NODE_FRACTIONS of every interval."""
-    s = jnp.asarray(NODE_FRACTIONS, h.dtype)[None, :, None] * h[:, None, None]  # (M, 9, 1)
+def segment_nodes(Wa, Wb, Va, Vb, duration, u):
+    """One segment: the accelerations closest to ``u`` (m, n) that bring the state from (Wa, Va) to
+    (Wb, Vb) (n,) in ``duration`` (s), and the positions and velocities (m, 9, n) at the nodes
+    NODE_FRACTIONS of its m intervals. Returns (q_nodes, qd_nodes, u_projected)."""
+    m, dtype = u.shape[0], u.dtype
+    a2, gram_inv = _projection_rows(m, dtype)
+    h = duration / m
+    r1 = jnp.sum(u, axis=0) - (Vb - Va) / h
+    r2 = jnp.sum(u * a2[:, None], axis=0) - (Wb - Wa - Va * duration) / h**2
+    lam = gram_inv @ jnp.stack([r1, r2])  # (2, n)
+    u = u - lam[0] - lam[1] * a2[:, None]
+    qd = Va + jnp.concatenate([jnp.zeros_like(Va)[None], jnp.cumsum(u * h, axis=0)])  # knots (m+1, n)
+    step = qd[:-1] * h + 0.5 * u * h**2
+    q = Wa + jnp.concatenate([jnp.zeros_like(Wa)[None], jnp.cumsum(step, axis=0)])
+    s = jnp.asarray(NODE_FRACTIONS, dtype)[None, :, None] * h  # (1, 9, 1)
     qn = q[:-1, None] + qd[:-1, None] * s + 0.5 * u[:, None] * s**2
     qdn = qd[:-1, None] + u[:, None] * s
-    return qn, qdn
+    return qn, qdn, u
+
+
+def vertex_positions(q0, qd0, u, h):
+    """Position (M, n) at the vertex of each interval's parabola where the velocity changes sign
+    inside the interval (the extreme position between nodes), else at the interval's start.
+    From the state q0, qd0 (M, n) at each interval's start, its acceleration u (M, n) and length h (M,):
+    q0 + (h/2) v0^2 / (v0 - v1), v1 = v0 + u h the velocity at its end."""
+    v1 = qd0 + u * h[:, None]
+    inside = qd0 * v1 < 0
+    return q0 + jnp.where(inside, 0.5 * h[:, None] * qd0**2 / jnp.where(inside, qd0 - v1, 1.0), 0.0)

@@ -5,19 +5,26 @@ Decision vector x = [s (N,), y ((N-1) n,), z (M n,)]:
   d0 the initial guess, ``d_min`` = 1 ms so a repeated waypoint (a stop) stays finite;
 - interior waypoint velocities ``V = v_peak * y`` (rad/s), V_0 = V_N = 0;
 - raw accelerations ``v = a_peak * z`` (rad/s^2), projected per segment onto the
-  waypoint equalities (grid.project_accelerations), so the waypoints are hit and
+  waypoint equalities (grid.segment_nodes), so the waypoints are hit and
   the path ends at rest by construction.
 The objective is T / sum(d0); the constraints are those of problem.constraints.
+
+Segment i reads only its own variables ``xi_i = [s_i, y_i, y_{i+1}, z_i]`` (``segment_variables``;
+y_0 = y_N = 0): its node states are a function of xi_i alone, which the structured Hessian of
+problem.hessian exploits.
 """
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
+import numpy as np
+import jax
 import jax.numpy as jnp
 
 from ..robot.dynamics import gravity, inverse_dynamics
 from . import constraints as C
-from .grid import Grid, interval_lengths, node_states, project_accelerations, rollout, vertex_positions
+from .grid import Grid, segment_nodes, vertex_positions
 
 #: shortest segment duration (s)
 MIN_DURATION = 1e-3
@@ -34,17 +41,72 @@ class Layout:
     def size(self) -> int:
         return self.grid.N + (self.grid.N - 1) * self.n + self.grid.M * self.n
 
+    @property
+    def segment_size(self) -> int:
+        """Length of one segment's variables xi_i: 1 + 2 n + m n."""
+        return 1 + 2 * self.n + self.grid.m * self.n
+
+    def segment_index(self) -> np.ndarray:
+        """(N, segment_size) index of every segment's variables in x extended by one zero entry at
+        index ``size`` (the fixed rest velocities V_0 = V_N = 0)."""
+        g, n = self.grid, self.n
+        y0 = g.N
+        z0 = g.N + (g.N - 1) * n
+        rest = np.full(n, self.size)
+
+        def velocity(k):  # waypoint k's velocity entries
+            return rest if k in (0, g.N) else y0 + (k - 1) * n + np.arange(n)
+
+        return np.stack([np.concatenate([[i], velocity(i), velocity(i + 1), z0 + i * g.m * n + np.arange(g.m * n)])
+                         for i in range(g.N)])
+
+
+class States(NamedTuple):
+    """The motion at the solver's nodes, every interval of every segment in order."""
+
+    q: jax.Array  # (M, 9, n) positions at the nodes (rad)
+    qd: jax.Array  # (M, 9, n) velocities at the nodes (rad/s)
+    u: jax.Array  # (M, n) accelerations (rad/s^2)
+    h: jax.Array  # (M,) interval lengths (s)
+    durations: jax.Array  # (N,) segment durations (s)
+
+
+def segment_variables(layout: Layout, x):
+    """(N, segment_size) variables of every segment (see Layout.segment_index)."""
+    return jnp.append(x, jnp.zeros(1, x.dtype))[layout.segment_index()]
+
+
+def segment_states(layout: Layout, xi, Wa, Wb, d0, limits):
+    """One segment's node positions, velocities (m, 9, n), accelerations (m, n) and duration
+    from its variables xi (segment_size,), waypoints Wa, Wb (n,) and initial duration d0."""
+    n, m = layout.n, layout.grid.m
+    dt = xi.dtype
+    vp, ap = jnp.asarray(limits.velocity_peak, dt), jnp.asarray(limits.acceleration_peak, dt)
+    duration = MIN_DURATION + d0 * jnp.exp(xi[0])
+    qn, qdn, u = segment_nodes(Wa, Wb, vp * xi[1:1 + n], vp * xi[1 + n:1 + 2 * n], duration,
+                               ap * xi[1 + 2 * n:].reshape(m, n))
+    return qn, qdn, u, duration
+
+
+def states(layout: Layout, x, W, d0, limits) -> States:
+    """The node states of decision vector x for waypoints W (N+1, n) and initial durations d0 (N,)."""
+    g = layout.grid
+    one = lambda xi, Wa, Wb, d: segment_states(layout, xi, Wa, Wb, d, limits)
+    qn, qdn, u, durations = jax.vmap(one)(segment_variables(layout, x), W[:-1], W[1:], d0)
+    flat = lambda a: a.reshape((g.M,) + a.shape[2:])
+    h = jnp.repeat(durations / g.m, g.m)
+    return States(flat(qn), flat(qdn), flat(u), h, durations)
+
 
 def decode(layout: Layout, x, W, d0, limits):
     """Durations (N,), waypoint velocities (N+1, n) and projected accelerations (M, n)."""
     g, n = layout.grid, layout.n
     dt = x.dtype
-    s, y, z = jnp.split(x, [g.N, g.N + (g.N - 1) * n])
-    durations = MIN_DURATION + d0 * jnp.exp(s)
+    st = states(layout, x, W, d0, limits)
     zero = jnp.zeros((1, n), dt)
-    V = jnp.concatenate([zero, y.reshape(g.N - 1, n) * jnp.asarray(limits.velocity_peak, dt), zero])
-    u = project_accelerations(g, W, V, durations, z.reshape(g.M, n) * jnp.asarray(limits.acceleration_peak, dt))
-    return durations, V, u
+    y = x[g.N:g.N + (g.N - 1) * n].reshape(g.N - 1, n)
+    V = jnp.concatenate([zero, y * jnp.asarray(limits.velocity_peak, dt), zero])
+    return st.durations, V, st.u
 
 
 def encode(layout: Layout, durations, V, u, d0, limits):
@@ -56,30 +118,68 @@ def encode(layout: Layout, durations, V, u, d0, limits):
     return jnp.concatenate([s, y, z])
 
 
+def knots(st: States):
+    """Knot positions and velocities (M+1, n) of node states."""
+    return (jnp.concatenate([st.q[:, 0], st.q[-1:, 8]]), jnp.concatenate([st.qd[:, 0], st.qd[-1:, 8]]))
+
+
 def motion(layout: Layout, x, W, d0, limits):
     """Interval lengths h (M,), accelerations u (M, n), knot q, qd (M+1, n)."""
-    durations, _, u = decode(layout, x, W, d0, limits)
-    h = interval_lengths(layout.grid, durations)
-    q, qd = rollout(W[0], h, u)
-    return h, u, q, qd
+    st = states(layout, x, W, d0, limits)
+    q, qd = knots(st)
+    return st.h, st.u, q, qd
+
+
+def objective_of_durations(durations, d0):
+    """Total time relative to the initial guess, T / sum(d0)."""
+    return jnp.sum(durations) / jnp.sum(d0)
 
 
 def objective(layout: Layout, x, W, d0, limits):
     """Total time relative to the initial guess, T / sum(d0)."""
-    durations, _, _ = decode(layout, x, W, d0, limits)
-    return jnp.sum(durations) / jnp.sum(d0)
+    return objective_of_durations(MIN_DURATION + d0 * jnp.exp(x[:layout.grid.N]), d0)
+
+
+def node_torques(robot, st: States):
+    """Inverse dynamics at every node (M, 9, n), N m."""
+    return inverse_dynamics(robot, st.q, st.qd, jnp.broadcast_to(st.u[:, None], st.q.shape))
+
+
+def peak_values(st: States, tau, limits):
+    """The peak constraints (flat): node-local, each row reads one node (velocity, acceleration and
+    parabola vertex from the first node of an interval; the last knot's velocity from the last node)."""
+    _, qd_knots = knots(st)
+    vertex = vertex_positions(st.q[:, 0], st.qd[:, 0], st.u, st.h)
+    return C.peak_constraints(limits, st.q, vertex, qd_knots, st.u, tau)
+
+
+def has_rms(limits) -> bool:
+    return bool(limits.velocity_rms or limits.torque_rms)
+
+
+def rms_values(st: States, qd2, tau2, rest, limits, temperature):
+    """The RMS constraints (flat) from the squared node velocities and torques (M, 9, n) and the
+    rest torques (2, n) at the start and end pose."""
+    return C.rms_constraints(limits, st.h, qd2, tau2, rest[0], rest[1], temperature)
+
+
+def rest_torques(robot, W):
+    """Gravity torque (2, n) at the start and end pose."""
+    return gravity(robot, jnp.stack([W[0], W[-1]]))
+
+
+def constraints_of_states(st: States, W, robot, limits, temperature):
+    """All inequality constraints g <= 0 (flat), scaled by their limits: the peaks, then the RMS rows."""
+    tau = node_torques(robot, st)
+    g = [peak_values(st, tau, limits)]
+    if has_rms(limits):
+        g.append(rms_values(st, st.qd**2, tau**2, rest_torques(robot, W), limits, temperature))
+    return jnp.concatenate(g)
 
 
 def constraint_values(layout: Layout, x, W, d0, robot, limits, temperature):
     """All inequality constraints g(x) <= 0 (flat), scaled by their limits."""
-    h, u, q, qd = motion(layout, x, W, d0, limits)
-    qn, qdn = node_states(q, qd, h, u)
-    tau = inverse_dynamics(robot, qn, qdn, jnp.broadcast_to(u[:, None], qn.shape))
-    g = [C.peak_constraints(limits, qn, vertex_positions(q, qd, h), qd, u, tau)]
-    if limits.velocity_rms or limits.torque_rms:
-        rest = gravity(robot, jnp.stack([W[0], W[-1]]))
-        g.append(C.rms_constraints(limits, h, qdn, tau, rest[0], rest[1], temperature))
-    return jnp.concatenate(g)
+    return constraints_of_states(states(layout, x, W, d0, limits), W, robot, limits, temperature)
 
 
 def initial_durations(W, limits, factor: float = 1.5):
