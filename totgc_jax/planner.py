@@ -21,7 +21,7 @@ import jax.numpy as jnp
 from . import diff as _diff
 from .certify import Certificate, certify
 from .limits import Limits, LimitsError, check_positions, check_rest_feasible
-from .problem import nlp
+from .problem import hessian, nlp
 from .problem.grid import Grid
 from .robot.model import Robot
 from .solver import alm
@@ -150,7 +150,9 @@ def _solve_alm(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALMOption
     """The augmented-Lagrangian solve of one path's NLP (``layout``, waypoints W) from x0."""
     f = lambda x: nlp.objective(layout, x, W, d0, limits)
     g = lambda x, temp: nlp.constraint_values(layout, x, W, d0, robot, limits, temp)
-    return alm.solve(f, g, x0, opts)
+    d = lambda x, lam, rho, temp: hessian.merit_derivatives(layout, x, W, d0, robot, limits, temp, lam, rho,
+                                                            hessian.COUPLED_ROWS)
+    return alm.solve(f, g, x0, opts, d)
 
 
 def _peak_only_start(robot, limits, W, d0, grid: Grid, opts: alm.ALMOptions, full_grid: bool):

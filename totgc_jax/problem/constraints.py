@@ -77,16 +77,10 @@ def _partial_integrals(A, theta):
     return out * theta[..., None]
 
 
-def window_mean_squares(h, f_cells, rest_start, rest_end, w, temperature):
-    """Mean of x^2 over the windows of length w that start or end at a node.
-
-    h (M,) interval lengths; f_cells (2M, 5, n) x^2 at the nodes of every cell (n signals:
-    joints, or the joints of several quantities side by side); rest_start / rest_end (n,) the
-    value of x at rest before 0 and after T. Returns (2 (8M+1), n): windows starting at each of
-    the 8M+1 nodes, then those ending there. The integral up to a free window edge t sums, over
-    the cells around t, the integral of each cell's 5-node interpolant of x^2 over its smoothed
-    overlap with [., t] (temperature x the mean cell length; temperature 0 gives the exact overlap).
-    """
+def _cumulative(h, f_cells, rest_start, rest_end, w, temperature):
+    """What every window edge needs: the extended cells (lengths L_ext, power coefficients A,
+    boundaries b_ext, cumulative integrals F_ext at the boundaries), the overlap temperature tau (s),
+    and the node times t_nodes (8M+1,) with their exact cumulative integrals F_nodes (8M+1, n)."""
     dt = h.dtype
     n = f_cells.shape[-1]
     L = jnp.repeat(0.5 * h, 2)  # (2M,) cell lengths
@@ -109,17 +103,90 @@ def window_mean_squares(h, f_cells, rest_start, rest_end, w, temperature):
     t_nodes = jnp.append((b_ext[motion, None] + quarter * L[:, None]).ravel(), T)
     F_nodes = F_ext[motion, None] + _partial_integrals(A[motion, None], jnp.broadcast_to(quarter, (L.shape[0], 4)))
     F_nodes = jnp.concatenate([F_nodes.reshape(-1, n), F_ext[motion.stop][None]])
-    # the window edges t +- w: every cell before the band around the located cell j in full, the
-    # band's cells over their smoothed overlaps (one gather per band offset)
-    t = jnp.concatenate([t_nodes + w, t_nodes - w])
+    return L_ext, A, b_ext, F_ext, tau, t_nodes, F_nodes
+
+
+def _cumulative_at(t, L_ext, A, b_ext, F_ext, tau):
+    """Smoothed cumulative integral (k, n) up to the free window edges t (k,): every cell before the
+    band around the located cell j in full, the band's cells over their smoothed overlaps (one
+    gather per band offset)."""
     j = jnp.searchsorted(b_ext, t) - 1
     F = F_ext[j - _BAND]
     for offset in range(-_BAND, _BAND + 1):
         c = j + offset
         theta = _softclip(t - b_ext[c], L_ext[c], tau) / L_ext[c]
         F = F + _partial_integrals(A[c], theta)
+    return F
+
+
+def window_mean_squares(h, f_cells, rest_start, rest_end, w, temperature):
+    """Mean of x^2 over the windows of length w that start or end at a node.
+
+    h (M,) interval lengths; f_cells (2M, 5, n) x^2 at the nodes of every cell (n signals:
+    joints, or the joints of several quantities side by side); rest_start / rest_end (n,) the
+    value of x at rest before 0 and after T. Returns (2 (8M+1), n): windows starting at each of
+    the 8M+1 nodes, then those ending there. The integral up to a free window edge t sums, over
+    the cells around t, the integral of each cell's 5-node interpolant of x^2 over its smoothed
+    overlap with [., t] (temperature x the mean cell length; temperature 0 gives the exact overlap).
+    """
+    L_ext, A, b_ext, F_ext, tau, t_nodes, F_nodes = _cumulative(h, f_cells, rest_start, rest_end, w, temperature)
+    F = _cumulative_at(jnp.concatenate([t_nodes + w, t_nodes - w]), L_ext, A, b_ext, F_ext, tau)
     after, before = jnp.split(F, 2)
     return jnp.concatenate([after - F_nodes, F_nodes - before]) / w
+
+
+def window_mean_square(h, f_cells, rest_start, rest_end, w, temperature, e):
+    """Row e (0 <= e < 2 (8M+1)) of :func:`window_mean_squares`, (n,): the window starting at node e,
+    or ending at node e - (8M+1). Its cost grows with the number of cells only, not of windows."""
+    L_ext, A, b_ext, F_ext, tau, t_nodes, F_nodes = _cumulative(h, f_cells, rest_start, rest_end, w, temperature)
+    count = t_nodes.shape[0]
+    start = e < count
+    k = jnp.where(start, e, e - count)
+    F = _cumulative_at((t_nodes[k] + jnp.where(start, w, -w))[None], L_ext, A, b_ext, F_ext, tau)[0]
+    return jnp.where(start, F - F_nodes[k], F_nodes[k] - F) / w
+
+
+def _rms_blocks(limits, M: int, n: int):
+    """The row blocks of :func:`rms_constraints` in order: (signal 0 velocity / 1 torque, key, limits, first row, rows)."""
+    blocks, first = [], 0
+    for i, rms in enumerate((limits.velocity_rms, limits.torque_rms)):
+        for key, lim in (rms or {}).items():
+            count = n if key == "whole" else 2 * (8 * M + 1) * n
+            blocks.append((i, key, lim, first, count))
+            first += count
+    return blocks
+
+
+def rms_row(limits, h, qd2_nodes, tau2_nodes, tau_rest_start, tau_rest_end, temperature, r):
+    """Row r of :func:`rms_constraints` (same arguments), computed from the cells of its own joint:
+    its gradient costs a pass over the cells, not over every window."""
+    dt = h.dtype
+    M, n = h.shape[0], qd2_nodes.shape[-1]
+    T = jnp.sum(h)
+    zero = jnp.zeros_like(tau_rest_start)
+    signals = ((qd2_nodes, zero, zero), (tau2_nodes, tau_rest_start, tau_rest_end))
+
+    def branch(block):
+        i, key, lim, first, count = block
+
+        def value(r):
+            f, rest0, restN = signals[i]
+            local = r - first
+            if key == "whole":
+                j = local
+                ms = jnp.sum(cell_integrals(h, cells(f))[:, j]) / T
+            else:
+                j = local % n
+                pick = lambda a: jnp.take(a, j[None], axis=-1)
+                ms = window_mean_square(h, cells(pick(f)), pick(rest0), pick(restN), jnp.asarray(float(key), dt),
+                                        temperature, local // n)[0]
+            return ms / jnp.take(jnp.asarray(lim, dt), j) ** 2 - 1.0
+
+        return value
+
+    blocks = _rms_blocks(limits, M, n)
+    which = sum((r >= b[3]).astype(int) for b in blocks[1:]) if len(blocks) > 1 else 0
+    return jax.lax.switch(which, [branch(b) for b in blocks], r)
 
 
 def rms_constraints(limits, h, qd2_nodes, tau2_nodes, tau_rest_start, tau_rest_end, temperature):

@@ -21,8 +21,8 @@ Its generalised Hessian is built from the problem's structure instead of dense A
   merit's gradient in P: one small Hessian per segment.
 - *The coupled rows* (whole-motion and window RMS) add the Gauss-Newton term
   rho sum_{r in A} grad g_r grad g_r^T of the active ones (lam_r + rho g_r > 0): the ``coupled_rows``
-  largest, their gradients by one reverse pass each through the RMS rows only, chained through
-  the node Jacobians of the torque.
+  largest, their gradients by one reverse pass each through that row alone (constraints.rms_row),
+  chained through the node Jacobians of the torque.
 
 - *The RMS rows' curvature in the durations* (the window edges and the cells' lengths move with
   them), multiplier-weighted: N tangents of their gradient.
@@ -36,7 +36,11 @@ import jax
 import jax.numpy as jnp
 
 from ..robot.dynamics import inverse_dynamics
+from . import constraints as C
 from . import nlp
+
+#: active coupled (RMS) rows whose Gauss-Newton term enters the Hessian, the largest lam + rho g first
+COUPLED_ROWS = 64
 
 
 def _phr(lam, rho, g):
@@ -140,7 +144,11 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
             t = lam_rms + rho * g_rms
             k = min(coupled_rows, t.shape[0])
             top, rows = jax.lax.top_k(t, k)
-            G = to_variables(*jax.vmap(rms_vjp)(jax.nn.one_hot(rows, t.shape[0], dtype=dt) * (top > 0)[:, None]))
+            row = lambda qd2, tau2, dur, r: C.rms_row(limits, jnp.repeat(dur / m, m), qd2, tau2, rest[0], rest[1],
+                                                      temperature, r)
+            d_qd2, d_tau2, d_dur = jax.vmap(jax.grad(row, argnums=(0, 1, 2)), (None, None, None, 0))(qd2, tau2, dur, rows)
+            on = (top > 0).astype(dt)
+            G = to_variables(d_qd2 * on[:, None, None, None], d_tau2 * on[:, None, None, None], d_dur * on[:, None])
             H = H + rho * G.T @ G
     return value, grad, H[:size, :size]
 

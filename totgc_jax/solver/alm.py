@@ -16,12 +16,15 @@ import jax
 import jax.numpy as jnp
 
 from .inner import Memory, lbfgs_minimize
+from .newton import newton_minimize
 
 
 class ALMOptions(NamedTuple):
     """Solver settings (hashable: they are static under jit)."""
 
     outer_iterations: int = 25
+    inner: str = "lbfgs"  # "lbfgs", or "newton" (needs the merit's derivatives)
+    newton_iterations: int = 30  # Newton steps per outer iteration
     inner_iterations: int = 150  # evaluations per outer iteration once the temperature is at its minimum
     # evaluations per outer iteration while the temperature is above its minimum: on the 5 set-B paths
     # farthest from IPOPT's T, 300 instead of 150 cut the mean gap from 1.6% to 1.0% for 63% more
@@ -54,12 +57,17 @@ class ALMResult(NamedTuple):
     violation: jax.Array  # max(g) at x, 0 when feasible
     converged: jax.Array  # bool
     outer_iterations: jax.Array
-    inner_iterations: jax.Array  # total
+    inner_iterations: jax.Array  # total: Newton steps, or L-BFGS evaluations
     temperature: jax.Array  # smoothing temperature of the last outer iteration
 
 
-def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALMOptions()) -> ALMResult:
-    """Solve min objective(x) s.t. constraints(x, temperature) <= 0 from x0 (flat vector)."""
+def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALMOptions(),
+          merit_derivatives: Callable = None) -> ALMResult:
+    """Solve min objective(x) s.t. constraints(x, temperature) <= 0 from x0 (flat vector).
+
+    merit_derivatives(x, lam, rho, temperature) -> (value, gradient, Hessian) of the merit (the
+    module docstring), for ``opts.inner == "newton"``.
+    """
     dt = x0.dtype
     m = jax.eval_shape(constraints, x0, jnp.asarray(opts.temperature0, dt)).shape[0]
 
@@ -77,9 +85,14 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
 
         at_min_temp = temp <= opts.temperature_min * 1.0001
         budget = jnp.where(at_min_temp, opts.inner_iterations, opts.anneal_inner_iterations)
-        inner = lbfgs_minimize(lagrangian, x, jnp.where(done, 1, budget), opts.gtol,
-                               mem if opts.keep_memory else empty)
-        x_new, g, its = inner.x, inner.aux, inner.evaluations
+        if opts.inner == "newton":
+            inner = newton_minimize(lagrangian, lambda z: merit_derivatives(z, lam, rho, temp), x,
+                                    jnp.where(done, 0, opts.newton_iterations), opts.gtol, mem)
+            x_new, g, its, mem_new = inner.x, inner.aux, inner.iterations, inner.shift
+        else:
+            inner = lbfgs_minimize(lagrangian, x, jnp.where(done, 1, budget), opts.gtol,
+                                   mem if opts.keep_memory else empty)
+            x_new, g, its, mem_new = inner.x, inner.aux, inner.evaluations, inner.memory
         viol = jnp.max(jnp.maximum(g, 0.0))
         comp = jnp.max(jnp.abs(jnp.maximum(g, -lam / rho)))
         lam_new = jnp.maximum(0.0, lam + rho * g)
@@ -87,14 +100,14 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
         rho_new = jnp.where(grow, jnp.minimum(rho * opts.rho_growth, opts.rho_max), rho)
         f = objective(x_new)
         now_done = at_min_temp & (viol <= opts.feasibility_tol) & (jnp.abs(f - f_prev) <= opts.objective_rtol * jnp.abs(f))
-        new = (x_new, lam_new, rho_new, comp, f, now_done, k + 1, n_inner + its, viol, inner.memory)
+        new = (x_new, lam_new, rho_new, comp, f, now_done, k + 1, n_inner + its, viol, mem_new)
         # under vmap a finished member keeps its state while the others go on
         return jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), carry, new)
 
     def keep_going(carry):
         return ~carry[5] & (carry[6] < opts.outer_iterations)
 
-    empty = Memory.empty(x0.shape[0], dt, opts.memory)
+    empty = Memory.empty(x0.shape[0], dt, opts.memory) if opts.inner != "newton" else jnp.asarray(1e-4, dt)
     init = (x0, jnp.zeros(m, dt), jnp.asarray(opts.rho0, dt), jnp.asarray(jnp.inf, dt),
             objective(x0), jnp.asarray(False), jnp.asarray(0), jnp.asarray(0), jnp.asarray(jnp.inf, dt), empty)
     x, lam, rho, _, f, done, k, n_inner, viol, _ = jax.lax.while_loop(keep_going, outer, init)
