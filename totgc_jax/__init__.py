@@ -1,10 +1,16 @@
-"""totgc_jax: time-optimal trajectories under peak and continuous (RMS) limits, in JAX."""
+"""totgc_jax: time-optimal robot-arm trajectories under peak and continuous (RMS) actuator limits, in JAX.
+
+The names a user calls live here: `load_robot`, `Limits`, `plan`, `certify`, `Trajectory` and
+`enable_compilation_cache`. Gradients: `totgc_jax.diff`; PyTorch: `totgc_jax.torch.TOTGCLayer`
+(imports torch; not imported by `import totgc_jax`).
+"""
 from .robot import Robot, load_robot
 from .limits import Limits, LimitsError
 from .trajectory import Trajectory
 from .certify import Certificate, certify
 from .planner import PathResult, PlanResult, plan, plan_chunks
+from .cache import enable_compilation_cache
 
 __all__ = ["Robot", "load_robot", "Limits", "LimitsError", "Trajectory", "Certificate", "certify",
-           "PathResult", "PlanResult", "plan", "plan_chunks"]
+           "PathResult", "PlanResult", "plan", "plan_chunks", "enable_compilation_cache"]
 __version__ = "0.1.0"

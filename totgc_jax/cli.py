@@ -1,4 +1,4 @@
-"""Command line: totgc plan | batch | check | demo (CONTRACT section 5).
+"""Command line: totgc plan | batch | check | demo (docs/cli.md).
 
 Exit status 0 on success, 1 when a path is not certified, 2 on bad input; errors
 are one line on stderr, never a traceback, and nothing is written: every input is
@@ -17,13 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
+from .cache import enable_compilation_cache  # noqa: F401  (also totgc_jax.enable_compilation_cache)
+
 _START = time.perf_counter()  # the process's start, near enough: the entry point imports this module first
 EXIT_OK, EXIT_NOT_CERTIFIED, EXIT_BAD_INPUT = 0, 1, 2
 FORMATS = ("npz", "csv", "json")
 #: the demo's built-in path and limits (package data)
 DEMO_WAYPOINTS = "package_sorting_ur5.csv"
 DEMO_LIMITS = "package_sorting_ur5_limits.json"
-#: intervals per segment of the demo (see README: compile time does not grow with it, solve time does)
+#: intervals per segment of the demo (compile time grows little with it, solve time a lot)
 DEMO_INTERVALS = 4
 #: the demo solves without the peak-only warm start by default: one ALM run in the compiled solver instead
 #: of two (compiles in about 2/3 of the time; on its path, the same T to 0.01%); --warm-start restores it
@@ -89,7 +91,7 @@ def _load_array(path: str, what: str) -> np.ndarray:
 
 
 def _check_waypoints(robot, limits, W: np.ndarray, label: str, batch: bool = False) -> None:
-    """One-line InputError for every malformed or infeasible path (CONTRACT sections 2, 4)."""
+    """One-line InputError for every malformed or infeasible path (docs/limits.md, docs/files.md)."""
     from .planner import infeasibility
 
     want = "(B, N+1, n)" if batch else "(N+1, n)"
@@ -161,22 +163,6 @@ def _load_trajectory(tg, path: str, robot, W: np.ndarray):
 
 
 # ----------------------------------------------------------------------------- shared
-
-
-def enable_compilation_cache() -> str:
-    """JAX's persistent compilation cache in a user cache folder (TOTGC_CACHE_DIR overrides); returns it.
-
-    A second process planning the same problem shapes loads the compiled solver from there
-    instead of compiling it again (30-90 s on a 2-core CPU).
-    """
-    import jax
-
-    folder = os.environ.get("TOTGC_CACHE_DIR") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "totgc_jax", "jax")
-    os.makedirs(folder, exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", folder)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    return folder
 
 
 _enable_compilation_cache = enable_compilation_cache  # former name
@@ -440,7 +426,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     def common(sp, waypoints=True):
         sp.add_argument("--robot", default="ur5", help="built-in name (ur5, ur10, panda, xarm7) or URDF path")
-        sp.add_argument("--limits", help="limits JSON (CONTRACT section 4); default: Limits.default(robot)")
+        sp.add_argument("--limits", help="limits JSON file (format: docs/limits.md); default: Limits.default(robot)")
         if waypoints:
             sp.add_argument("--waypoints", required=True, help="waypoints .csv or .npy, shape (N+1, n)")
 
@@ -453,8 +439,8 @@ def build_parser() -> argparse.ArgumentParser:
     intervals(sp)
     sp.add_argument("--out", required=True, help="trajectory file (.npz, .csv or .json)")
     sp.add_argument("--format", choices=FORMATS,
-                    help="npz: the knots (CONTRACT section 4); csv: t, q, qd, qdd, tau rows at --rate; json: ROS "
-                         "trajectory_msgs/JointTrajectory at --rate (default: from the --out suffix, else npz)")
+                    help="npz: the exact knots; csv: t, q, qd, qdd, tau rows at --rate; json: ROS "
+                         "trajectory_msgs/JointTrajectory at --rate (default: from the --out suffix, else npz; formats: docs/files.md)")
     sp.add_argument("--rate", type=_positive, default=100.0, help="sampling rate of csv and json, Hz (default 100)")
     sp.add_argument("--plot", help="also write a figure of the trajectory (PNG, PDF or SVG)")
     sp.set_defaults(func=cmd_plan)
