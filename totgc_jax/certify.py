@@ -1,4 +1,4 @@
-"""Independent float64 check of an executed trajectory (CONTRACT section 3).
+"""Independent float64 check of an executed trajectory (docs/certification.md).
 
 Nothing here reuses the planner's discretisation: the motion is re-evaluated from
 its knots at ``substeps + 1`` points per interval (both ends, torque with that
@@ -28,7 +28,7 @@ _RMS_KINDS = ("velocity", "torque")
 def _interval_samples(robot: Robot, trajectory: Trajectory, substeps: int) -> Samples:
     """The motion at substeps+1 equally spaced points of every interval: arrays (M, substeps+1, n)."""
     if substeps < 16 or substeps % 2:
-        raise ValueError(f"substeps must be even and >= 16 (CONTRACT section 3), got {substeps}")
+        raise ValueError(f"substeps must be even and >= 16, got {substeps}")
     frac = np.arange(substeps + 1) / substeps
     s = trajectory.dt[:, None, None] * frac[None, :, None]  # (M, S+1, 1) local time
     q, qd, qdd = trajectory.local(np.arange(trajectory.M)[:, None], s)
@@ -200,10 +200,26 @@ def _rms_ratios(robot: Robot, limits: Limits, trajectory: Trajectory, samples: S
 
 
 def certify(robot: Robot, limits: Limits, W, trajectory: Trajectory, substeps: int = 16) -> Certificate:
-    """Check ``trajectory`` against ``limits`` and waypoints W (N+1, n) in float64 (CONTRACT section 3).
+    """Certify ``trajectory`` against ``limits`` and the waypoints, in float64 (docs/certification.md).
 
-    substeps: samples per interval minus one, even and >= 16. Raises ValueError if the
-    arrays do not fit together (joint counts, non-increasing knot times).
+    The executed motion is re-evaluated from its knots at ``substeps + 1`` points per
+    interval, independently of the planner's model. Certified when every waypoint is hit
+    within 1e-6 rad, the start and end velocity are within 1e-6 rad/s of rest, the knots obey
+    the constant-acceleration recursion within 1e-9 (relative), and every peak and RMS figure
+    is at most 1.001 x its limit.
+
+    Args:
+        robot: the `Robot` (its float64 inverse dynamics gives the torque).
+        limits: the `Limits` to check.
+        W: (N+1, n) waypoints, rad.
+        trajectory: the `Trajectory` to check.
+        substeps: samples per interval minus one, even and >= 16.
+
+    Returns:
+        A `Certificate`: status, the worst constraint and its ratio, every ratio per joint.
+
+    Raises:
+        ValueError: if the arrays do not fit together (joint counts, non-increasing knot times).
     """
     W = np.asarray(W, dtype=np.float64)
     if W.ndim != 2 or W.shape[1] != trajectory.n or trajectory.n != robot.n:

@@ -1,4 +1,4 @@
-"""Actuator limits (CONTRACT section 2) and their JSON file (section 4).
+"""Actuator limits and their JSON file (docs/limits.md).
 
 Peaks are symmetric, ``|x(t)| <= peak`` per joint: velocity (rad/s), acceleration
 (rad/s^2), torque (N m); positions lie in ``[lower, upper]`` (rad, m for prismatic
@@ -113,10 +113,25 @@ def _expect_keys(obj, name: str, required: tuple, optional: tuple = ()) -> None:
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True, eq=False)
 class Limits:
-    """Per-joint position, peak and RMS limits; arrays (n,) float64 (lists accepted).
+    """Per-joint position, peak and continuous (RMS) limits of an n-joint robot.
 
-    velocity_rms / torque_rms map ``"whole"`` or a window length in s (canonical
-    decimal string, e.g. ``"2.0"``) to an (n,) limit; either may be empty.
+    Every array is (n,) float64 (lists are accepted and converted). Peaks are symmetric,
+    ``|x(t)| <= peak`` at every instant; an RMS limit bounds
+    ``sqrt(integral x(t)^2 dt / length)`` over the whole motion or over every window of a
+    given length, the robot resting outside the motion (docs/limits.md).
+
+    Attributes:
+        position_lower: (n,) lowest position, rad (m for a prismatic joint).
+        position_upper: (n,) highest position, rad (m).
+        velocity_peak: (n,) rad/s (m/s).
+        acceleration_peak: (n,) rad/s^2 (m/s^2).
+        torque_peak: (n,) N m (N).
+        velocity_rms: dict from ``"whole"`` or a window length in s (canonical decimal
+            string, e.g. ``"2.0"``) to an (n,) RMS limit in rad/s; may be empty.
+        torque_rms: the same for torque, N m.
+
+    A JAX pytree: the arrays are leaves (``jax.grad`` with respect to limit values works),
+    the RMS keys are structure.
     """
 
     position_lower: np.ndarray  # (n,) rad (m for prismatic)
@@ -265,7 +280,7 @@ class Limits:
 
     @classmethod
     def from_dict(cls, d: Mapping) -> Limits:
-        """Limits from the JSON object of CONTRACT section 4 (validated, without a robot)."""
+        """Limits from the JSON object of docs/limits.md (validated, without a robot)."""
         _expect_keys(d, "limits", ("position", "velocity", "acceleration", "torque"))
         pos, vel, acc, tor = d["position"], d["velocity"], d["acceleration"], d["torque"]
         _expect_keys(pos, "position", ("lower", "upper"))
@@ -285,7 +300,7 @@ class Limits:
         return limits
 
     def to_dict(self) -> dict:
-        """The JSON object of CONTRACT section 4 (lists of floats; "rms" only where non-empty)."""
+        """The JSON object of docs/limits.md (lists of floats; "rms" only where non-empty)."""
 
         def floats(a) -> list:
             return np.asarray(a, dtype=np.float64).tolist()

@@ -34,7 +34,7 @@ __all__ = ["TOTGCLayer", "Trajectory"]
 
 
 class Trajectory(NamedTuple):
-    """Knot trajectory as torch tensors (leading axis B for a batch): CONTRACT section 4 names."""
+    """Knot trajectory as torch tensors, named and shaped as `totgc_jax.Trajectory` (leading axis B for a batch)."""
 
     t: torch.Tensor  # (M+1,) s
     q: torch.Tensor  # (M+1, n)
@@ -99,16 +99,20 @@ class TOTGCLayer(torch.nn.Module):
     """Optimal time T* (and optionally the trajectory) of waypoints W, differentiable in W.
 
     Args:
-        robot, limits: as for ``totgc_jax.plan`` (fixed: not parameters of the module).
-        intervals_per_segment: as for ``totgc_jax.plan``.
+        robot: the `Robot`, as for ``totgc_jax.plan`` (fixed: not a parameter of the module).
+        limits: the `Limits`, as for ``totgc_jax.plan`` (fixed).
+        intervals_per_segment: intervals per segment, an int or one per segment, as for ``totgc_jax.plan``.
         return_trajectory: forward returns ``(T, Trajectory)`` instead of T.
         free: how the trajectory's gradient treats directions in which the optimum is not unique
             (``"nan"`` or ``"hold"``, see ``totgc_jax.diff.DiffPlan.get_trajectory``).
         options: solver options (``totgc_jax.solver.alm.ALMOptions``).
+        warm_start: start from the peak-only problem, as for ``totgc_jax.plan``.
         dtype: ``torch.float64`` (default) runs the solve in float64; ``torch.float32`` in float32.
 
-    Forward: W (B, N+1, n) -> T (B,), or (N+1, n) -> T scalar; tensors of any float dtype and
-    device, outputs in W's dtype and device. ``last_status`` / ``last_diagnostics`` hold the
+    Forward: waypoints W (B, N+1, n) in rad -> T* (B,) in s, or (N+1, n) -> a scalar; tensors
+    of any float dtype and device, outputs in W's dtype and device. With
+    ``return_trajectory=True``: ``(T, Trajectory)``, the knot arrays t (M+1,) s, q, qd (M+1, n),
+    qdd, tau (M, n), each with the leading axis B for a batch. Gradients: docs/gradients.md. ``last_status`` / ``last_diagnostics`` hold the
     solver status of the last call.
     """
 

@@ -1,4 +1,4 @@
-"""The executed trajectory of CONTRACT section 1: piecewise-constant acceleration.
+"""The executed trajectory: piecewise-constant acceleration (docs/trajectory.md).
 
 On interval k = [t_k, t_{k+1}] the acceleration ``qdd[k]`` is constant, so q is
 quadratic and qd linear inside it; before 0 and after T the robot rests at the
@@ -39,10 +39,20 @@ class Samples:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Trajectory:
-    """Knots of a double-integrator motion; arrays as in CONTRACT section 4.
+    """Knots of a motion with constant acceleration on each of its M intervals (docs/trajectory.md).
 
-    t (M+1,) s; q, qd (M+1, n); qdd (M, n) on each interval; tau (M, n) torque at
-    the left end of each interval; waypoint_index (N+1,) knot of each waypoint.
+    Attributes:
+        t: (M+1,) knot times in s, ``t[0] = 0``, ``t[M] = T``.
+        q: (M+1, n) knot positions, rad (m for a prismatic joint).
+        qd: (M+1, n) knot velocities, rad/s.
+        qdd: (M, n) acceleration on interval k = [t[k], t[k+1]], rad/s^2.
+        tau: (M, n) torque at the left end of interval k (with that interval's acceleration), N m.
+        waypoint_index: (N+1,) int, the knot at which waypoint i is reached.
+        joint_names: the robot's joint names, or ``()``.
+
+    Before 0 and after T the robot rests at ``q[0]`` and ``q[M]``. Save and load with
+    `save` / `load` (npz, csv, ROS JointTrajectory json; docs/files.md); sample the motion
+    with `sample` or `evaluate`. Two trajectories compare equal when every array is equal.
     """
 
     t: np.ndarray
@@ -237,14 +247,14 @@ class Trajectory:
     ) -> None:
         """Write the trajectory to exactly ``path``.
 
-        format: ``"npz"`` (CONTRACT section 4 plus ``joint_names``), ``"csv"`` or ``"json"``;
+        format: ``"npz"`` (the knot arrays plus ``joint_names``), ``"csv"`` or ``"json"``;
         default from the file's suffix (npz when it is none of them). csv and json hold the
         motion sampled at ``rate_hz`` (:meth:`sample`, so they need the ``robot`` for the
         torque) and the exact knots, in a ``# knots:`` comment line (csv) or under
         ``"totgc_knots"`` (json, else the ROS JointTrajectory layout of :meth:`joint_trajectory`).
         The csv rows are ``t, q[n], qd[n], qdd[n], tau[n]``; ``np.loadtxt(path, delimiter=",")``
         reads them (the header lines start with ``#``). :meth:`load` reads all three back to
-        an equal Trajectory.
+        an equal Trajectory. Formats: docs/files.md.
         """
         fmt = format or format_from_path(path)
         if fmt not in FORMATS:

@@ -49,12 +49,21 @@ def load_robot(
     joints: Optional[Sequence[str]] = None,
     locked: Optional[Mapping[str, float]] = None,
 ) -> Robot:
-    """Load a robot by built-in name (``ur5``, ``ur10``, ``panda``, ``xarm7``) or URDF path.
+    """Load a robot by built-in name or from a URDF file.
 
-    joints: names of the joints to keep (default: all, or the 7 arm joints for
-        ``panda``); every other joint is locked and its body merged into its parent.
-    locked: value (rad or m) at which each locked joint is held; default 0 when 0
-        is inside the joint's limits, else the middle of its range.
+    Args:
+        name_or_path: ``"ur5"``, ``"ur10"``, ``"panda"`` (its 7 arm joints), ``"xarm7"``, or
+            the path of a URDF with 1-DOF revolute or prismatic joints.
+        joints: names of the joints to keep (default: all, or the 7 arm joints for
+            ``panda``); every other joint is locked and its body merged into its parent.
+        locked: value (rad or m) at which each locked joint is held; default 0 when 0
+            is inside the joint's limits, else the middle of its range.
+
+    Returns:
+        The `Robot`: n joints in Pinocchio's order (``robot.joint_names``), SI units.
+
+    Raises:
+        ValueError: an unknown name, a missing or unparsable URDF, an unsupported joint.
     """
     import pinocchio as pin
 

@@ -25,7 +25,19 @@ PRISMATIC = "prismatic"
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True, eq=False)
 class Robot:
-    """Rigid-body model of an n-joint arm (see module docstring for fields)."""
+    """Rigid-body model of an n-joint arm, an immutable JAX pytree; build it with `load_robot`.
+
+    Joint i (0-based, in Pinocchio's order; ``joint_names`` lists it) sits at
+    ``placement_R[i]``, ``placement_p[i]`` (m) in its parent joint's frame, moves about or
+    along the unit ``axis[i]`` and carries a body of ``mass[i]`` (kg) with centre of mass
+    ``com[i]`` (m, joint frame) and rotational inertia ``inertia[i]`` (kg m^2, about the centre
+    of mass). ``position_lower/upper`` (rad or m), ``velocity_limit`` (rad/s or m/s) and
+    ``effort_limit`` (N m or N) are the URDF's, each (n,). The arrays are pytree leaves, so
+    gradients with respect to e.g. a payload's mass work; names and tree structure are static.
+
+    The methods take joint arrays of shape (..., n) in the dtype of the inputs (float32 or
+    float64): `inverse_dynamics`, `gravity`, `mass_matrix`, `forward_kinematics`.
+    """
 
     # array leaves (differentiable)
     placement_R: np.ndarray  # (n, 3, 3)
@@ -58,25 +70,31 @@ class Robot:
 
     # Thin methods: the algorithms live in totgc_jax.robot.dynamics.
     def inverse_dynamics(self, q, qd, qdd):
-        """Joint torques tau = M(q) qdd + C(q, qd) qd + G(q), shape (..., n)."""
+        """Joint torques tau = M(q) qdd + C(q, qd) qd + G(q), N m, shape (..., n).
+
+        q (rad), qd (rad/s), qdd (rad/s^2) broadcast to (..., n); jit- and vmap-able.
+        """
         from .dynamics import inverse_dynamics
 
         return inverse_dynamics(self, q, qd, qdd)
 
     def gravity(self, q):
-        """Gravity torque G(q), shape (..., n)."""
+        """Gravity torque G(q) in N m, shape (..., n), for q (..., n) in rad."""
         from .dynamics import gravity
 
         return gravity(self, q)
 
     def mass_matrix(self, q):
-        """Joint-space mass matrix M(q), shape (..., n, n)."""
+        """Joint-space mass matrix M(q) in kg m^2, shape (..., n, n), for q (..., n) in rad."""
         from .dynamics import mass_matrix
 
         return mass_matrix(self, q)
 
     def forward_kinematics(self, q, frame):
-        """Pose of ``frame`` (name or joint index) in the base: (position (..., 3), rotation (..., 3, 3))."""
+        """Pose of ``frame`` (a URDF link or joint name, or a joint index) in the base frame.
+
+        Returns (position (..., 3) in m, rotation matrix (..., 3, 3)) for q (..., n) in rad.
+        """
         from .dynamics import forward_kinematics
 
         return forward_kinematics(self, q, frame)
