@@ -115,7 +115,7 @@ def window_rms_curve(
 
 @dataclasses.dataclass(frozen=True)
 class Certificate:
-    """Outcome of :func:`certify`.
+    """Outcome of `certify`.
 
     status: "certified", "inconsistent_knots", "misses_waypoints" or "violates_limits"
     (the first that applies, in this order). ratios: per-joint worst value / limit (n,)

@@ -6,7 +6,7 @@ joints). Continuous limits bound the RMS of velocity and torque over the whole
 trajectory (key ``"whole"``) and over every window of a given length in seconds
 (key: the length as a decimal string, e.g. ``"2.0"``).
 
-:class:`Limits` is a JAX pytree: every array is a leaf (so ``jax.grad`` works
+`Limits` is a JAX pytree: every array is a leaf (so ``jax.grad`` works
 with respect to limit values) and the keys of the RMS dicts are tree structure.
 """
 from __future__ import annotations
@@ -24,9 +24,9 @@ from .robot.dynamics import inverse_dynamics64
 from .robot.model import Robot
 
 WHOLE = "whole"
-#: acceleration peak used by :meth:`Limits.default`, rad/s^2
+#: acceleration peak used by `Limits.default`, rad/s^2
 DEFAULT_ACCELERATION = 10.0
-#: continuous/peak ratios used by :meth:`Limits.default` (typical servo ratios, no vendor's data)
+#: continuous/peak ratios used by `Limits.default` (typical servo ratios, no vendor's data)
 DEFAULT_VELOCITY_RMS = {WHOLE: 0.6, "2.0": 0.85}
 DEFAULT_TORQUE_RMS = {WHOLE: 0.6, "2.0": 0.8}
 _KINDS = ("velocity", "torque")
@@ -52,7 +52,7 @@ def rms_key(key: Union[str, float]) -> str:
 
 
 def _vector(x, label: str) -> np.ndarray:
-    """x as a float64 array (its shape is checked by :meth:`Limits.validate`)."""
+    """x as a float64 array (its shape is checked by `Limits.validate`)."""
     try:
         return np.asarray(x, dtype=np.float64)
     except (TypeError, ValueError):
@@ -165,7 +165,7 @@ class Limits:
     def scaled_peaks(self, factor) -> Limits:
         """Copy with velocity, acceleration and torque peaks times ``factor`` (scalar or (n,)); RMS unchanged.
 
-        With ``factor < 1`` an RMS limit may exceed its new peak, which :meth:`validate` rejects.
+        With ``factor < 1`` an RMS limit may exceed its new peak, which `validate` rejects.
         """
         return dataclasses.replace(
             self,
@@ -201,7 +201,7 @@ class Limits:
         ] + [(_rms_label(kind, k), a) for kind in _KINDS for k, a in self._rms(kind).items()]
 
     def validate(self, robot: Optional[Robot] = None) -> None:
-        """Raise :class:`LimitsError` naming the first problem; nothing is clipped.
+        """Raise `LimitsError` naming the first problem; nothing is clipped.
 
         Checks: one value per joint everywhere (and ``robot.n`` joints if given), finite
         values, positive peaks and RMS limits, ``lower < upper``, RMS limits <= their peak.
@@ -318,7 +318,7 @@ class Limits:
 
     @classmethod
     def from_json(cls, path: PathLike) -> Limits:
-        """Read and validate a limits JSON file; any problem is a :class:`LimitsError` naming the file."""
+        """Read and validate a limits JSON file; any problem is a `LimitsError` naming the file."""
         try:
             with open(path, encoding="utf-8") as f:
                 d = json.load(f)
@@ -331,7 +331,7 @@ class Limits:
             raise LimitsError(f"limits file {os.fspath(path)}: {e}") from None
 
     def to_json(self, path: PathLike) -> None:
-        """Validate and write the JSON of :meth:`to_dict`, one quantity per line."""
+        """Validate and write the JSON of `to_dict`, one quantity per line."""
         self.validate()
         body = ",\n".join(f"  {json.dumps(k)}: {json.dumps(v)}" for k, v in self.to_dict().items())
         with open(path, "w", encoding="utf-8") as f:
@@ -339,7 +339,7 @@ class Limits:
 
 
 def check_rest_feasible(robot: Robot, limits: Limits, q) -> None:
-    """Raise :class:`LimitsError` if the robot cannot rest at the poses ``q`` (k, n) or (n,), rad.
+    """Raise `LimitsError` if the robot cannot rest at the poses ``q`` (k, n) or (n,), rad.
 
     Holding pose q needs the gravity torque |G(q)| (float64) within the torque peak and
     every torque RMS window limit (a window spent wholly at rest has RMS |G(q)|). The
@@ -368,7 +368,7 @@ def check_rest_feasible(robot: Robot, limits: Limits, q) -> None:
 
 
 def check_positions(limits: Limits, W, robot: Optional[Robot] = None) -> None:
-    """Raise :class:`LimitsError` naming the first waypoint of ``W`` (N+1, n) or (B, N+1, n) outside [lower, upper]."""
+    """Raise `LimitsError` naming the first waypoint of ``W`` (N+1, n) or (B, N+1, n) outside [lower, upper]."""
     if robot is not None:
         limits.validate(robot)
     W = np.asarray(W, dtype=np.float64)

@@ -3,7 +3,7 @@
 Profiles are drawn from the executed motion at 17 points per interval (the acceleration jumps
 at knots show as steps in torque), with the robot resting before 0 and after T. The RMS
 panels show the sliding-window RMS over the window that *ends* at each time (exact
-breakpoints of the certifier's integral, :func:`~totgc_jax.certify.window_rms_curve`), so
+breakpoints of the certifier's integral, `window_rms_curve`), so
 the time axis runs on to T + w, where the last window drains; the whole-trajectory RMS is
 drawn as a dashed level over [0, T]. Limits are black: peaks dashed, whole-trajectory RMS
 dash-dotted, window RMS dotted.

@@ -1,6 +1,6 @@
 """Paper-style comparison tables (TOTG-C paper, Tables I and II): limits, energy, actuator life.
 
-Every figure is computed on the executed motion, like :func:`~totgc_jax.certify` does: the
+Every figure is computed on the executed motion, like `certify` does: the
 trajectory at 17 points per interval (torque by float64 inverse dynamics with the interval's
 own acceleration), integrals by Simpson's rule per interval.
 

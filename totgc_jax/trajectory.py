@@ -19,7 +19,7 @@ from .robot import Robot
 from .robot.dynamics import inverse_dynamics64
 
 _ARRAYS = ("t", "q", "qd", "qdd", "tau", "waypoint_index")
-#: file formats of :meth:`Trajectory.save`: knots (npz), or samples at a rate plus the knots (csv, json)
+#: file formats of `Trajectory.save`: knots (npz), or samples at a rate plus the knots (csv, json)
 FORMATS = ("npz", "csv", "json")
 #: sampling rate of the csv and json exports when none is given, Hz
 DEFAULT_RATE_HZ = 100.0
@@ -154,7 +154,7 @@ class Trajectory:
         """The motion on the uniform grid t = 0, 1/rate_hz, 2/rate_hz, ..., with T as the last sample.
 
         Exact for the executed piecewise-quadratic motion (no interpolation): q, qd, qdd from
-        each sample's own interval (:meth:`evaluate`; at a knot, the interval on its right),
+        each sample's own interval (`evaluate`; at a knot, the interval on its right),
         tau from the robot's float64 inverse dynamics at that state.
         """
         if not (np.isfinite(rate_hz) and rate_hz > 0):
@@ -177,10 +177,10 @@ class Trajectory:
         """The motion sampled at ``rate_hz`` as a ROS ``trajectory_msgs/JointTrajectory`` dict.
 
         Keys: ``header`` (zero stamp, empty frame), ``joint_names``, ``points``: one per sample
-        of :meth:`sample`, each with ``positions``, ``velocities``, ``accelerations`` (rad,
+        of `sample`, each with ``positions``, ``velocities``, ``accelerations`` (rad,
         rad/s, rad/s^2), ``effort`` (N m) and ``time_from_start`` ``{sec, nanosec}``.
         With ``knots`` the exact knots ride along under the extra key ``"totgc_knots"`` so that
-        :meth:`load` gives back this very trajectory; a strict ROS message converter wants it
+        `load` gives back this very trajectory; a strict ROS message converter wants it
         dropped (``d.pop("totgc_knots")``).
         """
         s = self.sample(robot, rate_hz)
@@ -249,11 +249,11 @@ class Trajectory:
 
         format: ``"npz"`` (the knot arrays plus ``joint_names``), ``"csv"`` or ``"json"``;
         default from the file's suffix (npz when it is none of them). csv and json hold the
-        motion sampled at ``rate_hz`` (:meth:`sample`, so they need the ``robot`` for the
+        motion sampled at ``rate_hz`` (`sample`, so they need the ``robot`` for the
         torque) and the exact knots, in a ``# knots:`` comment line (csv) or under
-        ``"totgc_knots"`` (json, else the ROS JointTrajectory layout of :meth:`joint_trajectory`).
+        ``"totgc_knots"`` (json, else the ROS JointTrajectory layout of `joint_trajectory`).
         The csv rows are ``t, q[n], qd[n], qdd[n], tau[n]``; ``np.loadtxt(path, delimiter=",")``
-        reads them (the header lines start with ``#``). :meth:`load` reads all three back to
+        reads them (the header lines start with ``#``). `load` reads all three back to
         an equal Trajectory. Formats: docs/files.md.
         """
         fmt = format or format_from_path(path)
@@ -273,7 +273,7 @@ class Trajectory:
 
     @classmethod
     def load(cls, path: Union[str, os.PathLike]) -> "Trajectory":
-        """Read a trajectory written by :meth:`save` (npz, csv or json, by the file's suffix)."""
+        """Read a trajectory written by `save` (npz, csv or json, by the file's suffix)."""
         fmt = format_from_path(path)
         source = os.fspath(path)
         if fmt == "json":

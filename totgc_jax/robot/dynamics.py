@@ -1,4 +1,4 @@
-"""Rigid-body dynamics of a :class:`~totgc_jax.robot.model.Robot` in JAX.
+"""Rigid-body dynamics of a `Robot` in JAX.
 
 All functions are pure and jit-compiled at this boundary, accept any leading
 batch shape ``(..., n)``, compute in the dtype of their inputs (float32 or
@@ -6,7 +6,7 @@ float64) and are vmap- and grad-able. The joint loops are unrolled at trace time
 (a handful of joints): measured faster to differentiate than a lax.scan. Conventions are Pinocchio's: joint frames, spatial quantities
 expressed in the local joint frame, ``tau = rnea(q, qd, qdd)``.
 
-The same Newton-Euler code runs on NumPy arrays in :func:`inverse_dynamics64`, the float64
+The same Newton-Euler code runs on NumPy arrays in `inverse_dynamics64`, the float64
 torque of the certifier, of trajectories and of the rest checks: nothing to compile (3-4 s of
 CPU per batch shape on a 2-core CPU), at about twice the compiled function's run time (UR5,
 17,408 states: 77 ms against 37 ms).
@@ -81,7 +81,7 @@ def inverse_dynamics(robot: Robot, q, qd, qdd, gravity: bool = True):
 
 
 def inverse_dynamics64(robot: Robot, q, qd, qdd) -> np.ndarray:
-    """:func:`inverse_dynamics` in float64 NumPy (..., n), N m: the same algorithm, nothing compiled."""
+    """`inverse_dynamics` in float64 NumPy (..., n), N m: the same algorithm, nothing compiled."""
     q, qd, qdd = np.broadcast_arrays(*[np.asarray(x, dtype=np.float64) for x in (q, qd, qdd)])
     if q.shape[-1:] != (robot.n,):
         raise ValueError(f"expected joint arrays of shape (..., {robot.n}) for {robot.name}, got {q.shape}")

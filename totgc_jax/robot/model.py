@@ -125,7 +125,7 @@ def _joint_kind(jmodel) -> tuple[str, np.ndarray]:
 
 
 def robot_from_pinocchio(model, name: str = "robot", urdf_path: Optional[str] = None, locked: tuple = ()) -> Robot:
-    """Build a :class:`Robot` from a Pinocchio ``Model`` with only 1-DOF joints."""
+    """Build a `Robot` from a Pinocchio ``Model`` with only 1-DOF joints."""
     if model.nq != model.nv:
         raise ValueError(f"model {name!r} has nq={model.nq} != nv={model.nv}: only 1-DOF joints are supported")
     n = model.njoints - 1
