@@ -1,4 +1,4 @@
-"""Actuator limits (CONTRACT section 2) and their JSON file (section 4).
+"""Actuator limits and their JSON file (docs/limits.md).
 
 Peaks are symmetric, ``|x(t)| <= peak`` per joint: velocity (rad/s), acceleration
 (rad/s^2), torque (N m); positions lie in ``[lower, upper]`` (rad, m for prismatic
@@ -6,7 +6,7 @@ joints). Continuous limits bound the RMS of velocity and torque over the whole
 trajectory (key ``"whole"``) and over every window of a given length in seconds
 (key: the length as a decimal string, e.g. ``"2.0"``).
 
-:class:`Limits` is a JAX pytree: every array is a leaf (so ``jax.grad`` works
+`Limits` is a JAX pytree: every array is a leaf (so ``jax.grad`` works
 with respect to limit values) and the keys of the RMS dicts are tree structure.
 """
 from __future__ import annotations
@@ -24,9 +24,9 @@ from .robot.dynamics import inverse_dynamics64
 from .robot.model import Robot
 
 WHOLE = "whole"
-#: acceleration peak used by :meth:`Limits.default`, rad/s^2
+#: acceleration peak used by `Limits.default`, rad/s^2
 DEFAULT_ACCELERATION = 10.0
-#: continuous/peak ratios used by :meth:`Limits.default` (typical servo ratios, no vendor's data)
+#: continuous/peak ratios used by `Limits.default` (typical servo ratios, no vendor's data)
 DEFAULT_VELOCITY_RMS = {WHOLE: 0.6, "2.0": 0.85}
 DEFAULT_TORQUE_RMS = {WHOLE: 0.6, "2.0": 0.8}
 _KINDS = ("velocity", "torque")
@@ -52,7 +52,7 @@ def rms_key(key: Union[str, float]) -> str:
 
 
 def _vector(x, label: str) -> np.ndarray:
-    """x as a float64 array (its shape is checked by :meth:`Limits.validate`)."""
+    """x as a float64 array (its shape is checked by `Limits.validate`)."""
     try:
         return np.asarray(x, dtype=np.float64)
     except (TypeError, ValueError):
@@ -113,10 +113,25 @@ def _expect_keys(obj, name: str, required: tuple, optional: tuple = ()) -> None:
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True, eq=False)
 class Limits:
-    """Per-joint position, peak and RMS limits; arrays (n,) float64 (lists accepted).
+    """Per-joint position, peak and continuous (RMS) limits of an n-joint robot.
 
-    velocity_rms / torque_rms map ``"whole"`` or a window length in s (canonical
-    decimal string, e.g. ``"2.0"``) to an (n,) limit; either may be empty.
+    Every array is (n,) float64 (lists are accepted and converted). Peaks are symmetric,
+    ``|x(t)| <= peak`` at every instant; an RMS limit bounds
+    ``sqrt(integral x(t)^2 dt / length)`` over the whole motion or over every window of a
+    given length, the robot resting outside the motion (docs/limits.md).
+
+    Attributes:
+        position_lower: (n,) lowest position, rad (m for a prismatic joint).
+        position_upper: (n,) highest position, rad (m).
+        velocity_peak: (n,) rad/s (m/s).
+        acceleration_peak: (n,) rad/s^2 (m/s^2).
+        torque_peak: (n,) N m (N).
+        velocity_rms: dict from ``"whole"`` or a window length in s (canonical decimal
+            string, e.g. ``"2.0"``) to an (n,) RMS limit in rad/s; may be empty.
+        torque_rms: the same for torque, N m.
+
+    A JAX pytree: the arrays are leaves (``jax.grad`` with respect to limit values works),
+    the RMS keys are structure.
     """
 
     position_lower: np.ndarray  # (n,) rad (m for prismatic)
@@ -150,7 +165,7 @@ class Limits:
     def scaled_peaks(self, factor) -> Limits:
         """Copy with velocity, acceleration and torque peaks times ``factor`` (scalar or (n,)); RMS unchanged.
 
-        With ``factor < 1`` an RMS limit may exceed its new peak, which :meth:`validate` rejects.
+        With ``factor < 1`` an RMS limit may exceed its new peak, which `validate` rejects.
         """
         return dataclasses.replace(
             self,
@@ -186,7 +201,7 @@ class Limits:
         ] + [(_rms_label(kind, k), a) for kind in _KINDS for k, a in self._rms(kind).items()]
 
     def validate(self, robot: Optional[Robot] = None) -> None:
-        """Raise :class:`LimitsError` naming the first problem; nothing is clipped.
+        """Raise `LimitsError` naming the first problem; nothing is clipped.
 
         Checks: one value per joint everywhere (and ``robot.n`` joints if given), finite
         values, positive peaks and RMS limits, ``lower < upper``, RMS limits <= their peak.
@@ -265,7 +280,7 @@ class Limits:
 
     @classmethod
     def from_dict(cls, d: Mapping) -> Limits:
-        """Limits from the JSON object of CONTRACT section 4 (validated, without a robot)."""
+        """Limits from the JSON object of docs/limits.md (validated, without a robot)."""
         _expect_keys(d, "limits", ("position", "velocity", "acceleration", "torque"))
         pos, vel, acc, tor = d["position"], d["velocity"], d["acceleration"], d["torque"]
         _expect_keys(pos, "position", ("lower", "upper"))
@@ -285,7 +300,7 @@ class Limits:
         return limits
 
     def to_dict(self) -> dict:
-        """The JSON object of CONTRACT section 4 (lists of floats; "rms" only where non-empty)."""
+        """The JSON object of docs/limits.md (lists of floats; "rms" only where non-empty)."""
 
         def floats(a) -> list:
             return np.asarray(a, dtype=np.float64).tolist()
@@ -303,7 +318,7 @@ class Limits:
 
     @classmethod
     def from_json(cls, path: PathLike) -> Limits:
-        """Read and validate a limits JSON file; any problem is a :class:`LimitsError` naming the file."""
+        """Read and validate a limits JSON file; any problem is a `LimitsError` naming the file."""
         try:
             with open(path, encoding="utf-8") as f:
                 d = json.load(f)
@@ -316,7 +331,7 @@ class Limits:
             raise LimitsError(f"limits file {os.fspath(path)}: {e}") from None
 
     def to_json(self, path: PathLike) -> None:
-        """Validate and write the JSON of :meth:`to_dict`, one quantity per line."""
+        """Validate and write the JSON of `to_dict`, one quantity per line."""
         self.validate()
         body = ",\n".join(f"  {json.dumps(k)}: {json.dumps(v)}" for k, v in self.to_dict().items())
         with open(path, "w", encoding="utf-8") as f:
@@ -324,7 +339,7 @@ class Limits:
 
 
 def check_rest_feasible(robot: Robot, limits: Limits, q) -> None:
-    """Raise :class:`LimitsError` if the robot cannot rest at the poses ``q`` (k, n) or (n,), rad.
+    """Raise `LimitsError` if the robot cannot rest at the poses ``q`` (k, n) or (n,), rad.
 
     Holding pose q needs the gravity torque |G(q)| (float64) within the torque peak and
     every torque RMS window limit (a window spent wholly at rest has RMS |G(q)|). The
@@ -353,7 +368,7 @@ def check_rest_feasible(robot: Robot, limits: Limits, q) -> None:
 
 
 def check_positions(limits: Limits, W, robot: Optional[Robot] = None) -> None:
-    """Raise :class:`LimitsError` naming the first waypoint of ``W`` (N+1, n) or (B, N+1, n) outside [lower, upper]."""
+    """Raise `LimitsError` naming the first waypoint of ``W`` (N+1, n) or (B, N+1, n) outside [lower, upper]."""
     if robot is not None:
         limits.validate(robot)
     W = np.asarray(W, dtype=np.float64)

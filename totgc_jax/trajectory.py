@@ -1,4 +1,4 @@
-"""The executed trajectory of CONTRACT section 1: piecewise-constant acceleration.
+"""The executed trajectory: piecewise-constant acceleration (docs/trajectory.md).
 
 On interval k = [t_k, t_{k+1}] the acceleration ``qdd[k]`` is constant, so q is
 quadratic and qd linear inside it; before 0 and after T the robot rests at the
@@ -19,7 +19,7 @@ from .robot import Robot
 from .robot.dynamics import inverse_dynamics64
 
 _ARRAYS = ("t", "q", "qd", "qdd", "tau", "waypoint_index")
-#: file formats of :meth:`Trajectory.save`: knots (npz), or samples at a rate plus the knots (csv, json)
+#: file formats of `Trajectory.save`: knots (npz), or samples at a rate plus the knots (csv, json)
 FORMATS = ("npz", "csv", "json")
 #: sampling rate of the csv and json exports when none is given, Hz
 DEFAULT_RATE_HZ = 100.0
@@ -39,10 +39,20 @@ class Samples:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Trajectory:
-    """Knots of a double-integrator motion; arrays as in CONTRACT section 4.
+    """Knots of a motion with constant acceleration on each of its M intervals (docs/trajectory.md).
 
-    t (M+1,) s; q, qd (M+1, n); qdd (M, n) on each interval; tau (M, n) torque at
-    the left end of each interval; waypoint_index (N+1,) knot of each waypoint.
+    Attributes:
+        t: (M+1,) knot times in s, ``t[0] = 0``, ``t[M] = T``.
+        q: (M+1, n) knot positions, rad (m for a prismatic joint).
+        qd: (M+1, n) knot velocities, rad/s.
+        qdd: (M, n) acceleration on interval k = [t[k], t[k+1]], rad/s^2.
+        tau: (M, n) torque at the left end of interval k (with that interval's acceleration), N m.
+        waypoint_index: (N+1,) int, the knot at which waypoint i is reached.
+        joint_names: the robot's joint names, or ``()``.
+
+    Before 0 and after T the robot rests at ``q[0]`` and ``q[M]``. Save and load with
+    `save` / `load` (npz, csv, ROS JointTrajectory json; docs/files.md); sample the motion
+    with `sample` or `evaluate`. Two trajectories compare equal when every array is equal.
     """
 
     t: np.ndarray
@@ -144,7 +154,7 @@ class Trajectory:
         """The motion on the uniform grid t = 0, 1/rate_hz, 2/rate_hz, ..., with T as the last sample.
 
         Exact for the executed piecewise-quadratic motion (no interpolation): q, qd, qdd from
-        each sample's own interval (:meth:`evaluate`; at a knot, the interval on its right),
+        each sample's own interval (`evaluate`; at a knot, the interval on its right),
         tau from the robot's float64 inverse dynamics at that state.
         """
         if not (np.isfinite(rate_hz) and rate_hz > 0):
@@ -167,10 +177,10 @@ class Trajectory:
         """The motion sampled at ``rate_hz`` as a ROS ``trajectory_msgs/JointTrajectory`` dict.
 
         Keys: ``header`` (zero stamp, empty frame), ``joint_names``, ``points``: one per sample
-        of :meth:`sample`, each with ``positions``, ``velocities``, ``accelerations`` (rad,
+        of `sample`, each with ``positions``, ``velocities``, ``accelerations`` (rad,
         rad/s, rad/s^2), ``effort`` (N m) and ``time_from_start`` ``{sec, nanosec}``.
         With ``knots`` the exact knots ride along under the extra key ``"totgc_knots"`` so that
-        :meth:`load` gives back this very trajectory; a strict ROS message converter wants it
+        `load` gives back this very trajectory; a strict ROS message converter wants it
         dropped (``d.pop("totgc_knots")``).
         """
         s = self.sample(robot, rate_hz)
@@ -237,14 +247,14 @@ class Trajectory:
     ) -> None:
         """Write the trajectory to exactly ``path``.
 
-        format: ``"npz"`` (CONTRACT section 4 plus ``joint_names``), ``"csv"`` or ``"json"``;
+        format: ``"npz"`` (the knot arrays plus ``joint_names``), ``"csv"`` or ``"json"``;
         default from the file's suffix (npz when it is none of them). csv and json hold the
-        motion sampled at ``rate_hz`` (:meth:`sample`, so they need the ``robot`` for the
+        motion sampled at ``rate_hz`` (`sample`, so they need the ``robot`` for the
         torque) and the exact knots, in a ``# knots:`` comment line (csv) or under
-        ``"totgc_knots"`` (json, else the ROS JointTrajectory layout of :meth:`joint_trajectory`).
+        ``"totgc_knots"`` (json, else the ROS JointTrajectory layout of `joint_trajectory`).
         The csv rows are ``t, q[n], qd[n], qdd[n], tau[n]``; ``np.loadtxt(path, delimiter=",")``
-        reads them (the header lines start with ``#``). :meth:`load` reads all three back to
-        an equal Trajectory.
+        reads them (the header lines start with ``#``). `load` reads all three back to
+        an equal Trajectory. Formats: docs/files.md.
         """
         fmt = format or format_from_path(path)
         if fmt not in FORMATS:
@@ -263,7 +273,7 @@ class Trajectory:
 
     @classmethod
     def load(cls, path: Union[str, os.PathLike]) -> "Trajectory":
-        """Read a trajectory written by :meth:`save` (npz, csv or json, by the file's suffix)."""
+        """Read a trajectory written by `save` (npz, csv or json, by the file's suffix)."""
         fmt = format_from_path(path)
         source = os.fspath(path)
         if fmt == "json":
