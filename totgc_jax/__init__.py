@@ -4,7 +4,8 @@ from .limits import Limits, LimitsError
 from .trajectory import Trajectory
 from .certify import Certificate, certify
 from .planner import PathResult, PlanResult, plan, plan_chunks
+from .distributed import plan_ray  # imports ray only when called
 
 __all__ = ["Robot", "load_robot", "Limits", "LimitsError", "Trajectory", "Certificate", "certify",
-           "PathResult", "PlanResult", "plan", "plan_chunks"]
+           "PathResult", "PlanResult", "plan", "plan_chunks", "plan_ray"]
 __version__ = "0.1.0"

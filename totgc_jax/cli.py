@@ -293,11 +293,21 @@ def cmd_batch(args) -> int:
     if all(reasons):
         raise InputError(f"{args.paths}: no path is feasible; path 0: {reasons[0]}")
     show = not args.quiet and sys.stderr.isatty()
-    results = []  # plan_chunks pads the last chunk: every chunk reuses one compiled solver
-    for _, chunk in tg.plan_chunks(robot, limits, P, args.intervals_per_segment, chunk_size=args.chunk_size,
-                                   progress=show):
-        results.extend(chunk.paths)
-    result = PlanResult(tuple(results))
+    if args.ray is not None:  # one Ray task per chunk (totgc_jax/distributed.py)
+        from .distributed import import_ray, plan_ray
+
+        try:
+            import_ray()
+        except ImportError as e:
+            raise InputError(f"--ray: {e}") from None
+        result = plan_ray(robot, limits, P, args.intervals_per_segment, chunk_size=args.chunk_size,
+                          address=args.ray or None, cpus_per_task=args.ray_cpus_per_task, progress=show)
+    else:
+        results = []  # plan_chunks pads the last chunk: every chunk reuses one compiled solver
+        for _, chunk in tg.plan_chunks(robot, limits, P, args.intervals_per_segment, chunk_size=args.chunk_size,
+                                       progress=show):
+            results.extend(chunk.paths)
+        result = PlanResult(tuple(results))
     fig = None
     if plot is not None:
         from .plots import batch_figure
@@ -468,6 +478,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="paths per tg.plan call (default 64); the progress bar advances per chunk")
     sp.add_argument("--quiet", action="store_true", help="no progress bar (it is off anyway when stderr is no terminal)")
     sp.add_argument("--plot", help="also write histograms of T and of the worst constraint ratio")
+    sp.add_argument("--ray", nargs="?", const="", metavar="ADDRESS",
+                    help="plan on a Ray cluster, one task per chunk (pip install 'totgc_jax[ray]'): ADDRESS of its "
+                         "head (HOST:6379, ray://HOST:10001 or auto); without ADDRESS, RAY_ADDRESS or a new local "
+                         "cluster. Same npz as without --ray; a chunk whose worker dies is rerun (README: Ray)")
+    sp.add_argument("--ray-cpus-per-task", type=_positive, default=1.0, metavar="CPUS",
+                    help="CPUs Ray reserves for each chunk task (default 1)")
     sp.set_defaults(func=cmd_batch)
 
     sp = sub.add_parser("check", help="certify a trajectory")
