@@ -42,6 +42,22 @@ def import_ray():
     return ray
 
 
+def _check_reachable(address: Optional[str], timeout: float = 10.0) -> None:
+    """ConnectionError unless a TCP connection to ``address`` (HOST:PORT or ray://HOST:PORT) opens within
+    ``timeout`` s: ray.init itself keeps retrying an unreachable head for minutes. None and "auto" pass."""
+    import socket
+
+    if not address or address in ("auto", "local"):
+        return
+    host, _, port = address.split("://", 1)[-1].rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"Ray address {address!r}: expected HOST:PORT, ray://HOST:PORT or auto")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as e:
+        raise ConnectionError(f"cannot reach the Ray head at {address}: {e.strerror or e}") from None
+
+
 def _plan_chunk(robot, limits, W, intervals_per_segment, size, kwargs, index, crash_once):
     """Body of the chunk task (runs on a worker): W (b, N+1, n), b <= size -> b PathResults."""
     if crash_once:  # test hook: kill this worker the first time this chunk runs
@@ -101,6 +117,7 @@ def plan_ray(
     size = min(chunk_size, B)
     started = False
     if not ray.is_initialized():
+        _check_reachable(address)
         try:
             ray.init(address=address, include_dashboard=False)
         except Exception as e:  # ConnectionError, ValueError, RuntimeError, ...: one line for the caller
