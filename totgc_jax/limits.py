@@ -55,7 +55,7 @@ def _vector(x, label: str) -> np.ndarray:
     """x as a float64 array (its shape is checked by :meth:`Limits.validate`)."""
     try:
         return np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an integer beyond float64 (JSON 1e400 as digits)
         raise LimitsError(f"{label} must be a list of numbers, one per joint") from None
 
 
@@ -93,6 +93,14 @@ def _per_joint(x, n: int, label: str) -> np.ndarray:
     if a.shape not in ((), (n,)):
         raise LimitsError(f"{label} must be a scalar or one value per joint ({n}), got shape {a.shape}")
     return np.broadcast_to(a, (n,)).copy()
+
+
+def _numbers(x, label: str):
+    """x unchanged, or LimitsError where a JSON value holds text or true/false (NumPy reads "1" and true as numbers)."""
+    items = x if isinstance(x, (list, tuple)) else [x]
+    if any(isinstance(v, (str, bool)) for v in items):
+        raise LimitsError(f"{label} must be a list of numbers, one per joint (no text, no true/false); got {x!r:.60}")
+    return x
 
 
 def _expect_keys(obj, name: str, required: tuple, optional: tuple = ()) -> None:
@@ -272,14 +280,18 @@ class Limits:
         _expect_keys(vel, "velocity", ("peak",), ("rms",))
         _expect_keys(acc, "acceleration", ("peak",))
         _expect_keys(tor, "torque", ("peak",), ("rms",))
+        rms = {kind: d[kind].get("rms", {}) for kind in _KINDS}
+        for kind, r in rms.items():
+            if isinstance(r, Mapping):
+                rms[kind] = {k: _numbers(v, f"{kind} rms {k!r}") for k, v in r.items()}
         limits = cls(
-            position_lower=pos["lower"],
-            position_upper=pos["upper"],
-            velocity_peak=vel["peak"],
-            acceleration_peak=acc["peak"],
-            torque_peak=tor["peak"],
-            velocity_rms=vel.get("rms", {}),
-            torque_rms=tor.get("rms", {}),
+            position_lower=_numbers(pos["lower"], "position lower"),
+            position_upper=_numbers(pos["upper"], "position upper"),
+            velocity_peak=_numbers(vel["peak"], "velocity peak"),
+            acceleration_peak=_numbers(acc["peak"], "acceleration peak"),
+            torque_peak=_numbers(tor["peak"], "torque peak"),
+            velocity_rms=rms["velocity"],
+            torque_rms=rms["torque"],
         )
         limits.validate()
         return limits
@@ -312,6 +324,8 @@ class Limits:
             raise LimitsError(f"limits file {os.fspath(path)}: cannot be read ({e.strerror or e})") from None
         except (json.JSONDecodeError, UnicodeDecodeError) as e:
             raise LimitsError(f"limits file {os.fspath(path)}: not valid JSON ({e})") from None
+        except RecursionError:
+            raise LimitsError(f"limits file {os.fspath(path)}: not valid limits JSON (nested too deeply)") from None
         except LimitsError as e:
             raise LimitsError(f"limits file {os.fspath(path)}: {e}") from None
 
