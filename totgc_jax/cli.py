@@ -28,6 +28,11 @@ DEMO_INTERVALS = 4
 #: the demo solves without the peak-only warm start by default: one ALM run in the compiled solver instead
 #: of two (compiles in about 2/3 of the time; on its path, the same T to 0.01%); --warm-start restores it
 DEMO_WARM_START = False
+#: largest --intervals-per-segment and --rate, and most samples in a csv/json export: beyond them a typo
+#: (an extra zero or three) would exhaust memory or overflow instead of giving a one-line error
+MAX_INTERVALS_PER_SEGMENT = 1000
+MAX_RATE_HZ = 1e6
+MAX_SAMPLES = 1_000_000
 
 
 class InputError(Exception):
@@ -38,28 +43,41 @@ class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors (exit status 2), like every other bad input."""
 
     def error(self, message):  # noqa: D102
-        print(f"totgc: error: {message} (see totgc {self.prog.split()[-1]} --help)", file=sys.stderr)
+        message = " ".join(message.split())  # one line, whatever the arguments hold (a newline, ...)
+        print(f"totgc: error: {message} (see {self.prog} --help)", file=sys.stderr)
         raise SystemExit(EXIT_BAD_INPUT)
 
 
-def _positive(text: str) -> float:
+def _positive(text: str, most: float = math.inf) -> float:
     try:
         x = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        raise argparse.ArgumentTypeError(f"not a number: {text[:40]!r}") from None
     if not (math.isfinite(x) and x > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text[:40]}")
+    if x > most:
+        raise argparse.ArgumentTypeError(f"must be at most {most:g}, got {text[:40]}")
     return x
 
 
-def _positive_int(text: str) -> int:
+def _rate(text: str) -> float:
+    return _positive(text, MAX_RATE_HZ)
+
+
+def _positive_int(text: str, most: int = None) -> int:
     try:
         k = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        raise argparse.ArgumentTypeError(f"not an integer: {text[:40]!r}") from None
     if k < 1:
         raise argparse.ArgumentTypeError(f"must be at least 1, got {k}")
+    if most is not None and k > most:
+        raise argparse.ArgumentTypeError(f"must be at most {most}, got {text[:40]}")
     return k
+
+
+def _intervals(text: str) -> int:
+    return _positive_int(text, MAX_INTERVALS_PER_SEGMENT)
 
 
 # ----------------------------------------------------------------------------- inputs
@@ -83,8 +101,11 @@ def _load_array(path: str, what: str) -> np.ndarray:
     except Exception as e:  # numpy raises ValueError, OSError, UnicodeDecodeError, ...
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
         raise InputError(f"cannot read {what} {path}: {msg}") from None
-    if not np.issubdtype(A.dtype, np.number):
-        raise InputError(f"{what} {path}: expected numbers, got an array of {A.dtype}")
+    if not isinstance(A, np.ndarray):  # np.load of a zip archive (an .npz named .npy)
+        A.close()
+        raise InputError(f"cannot read {what} {path}: an .npz archive, not a .npy array")
+    if A.dtype.kind not in "iuf":  # complex too: its imaginary part would be dropped
+        raise InputError(f"{what} {path}: expected real numbers, got an array of {A.dtype}")
     return np.asarray(A, dtype=float)
 
 
@@ -239,6 +260,13 @@ def _in_thread(fn, *args, **kwargs):
     return result
 
 
+def _check_samples(T: float, rate: float, what: str) -> None:
+    """InputError before writing an export of more than MAX_SAMPLES samples (T s at ``rate`` Hz)."""
+    if T * rate > MAX_SAMPLES:
+        raise InputError(f"{what}: {T:.4g} s at {rate:g} Hz is {T * rate:.3g} samples, more than {MAX_SAMPLES}; "
+                         f"lower --rate or write npz")
+
+
 def _report(result) -> str:
     line = f"T = {result.T:.4f} s, status {result.status}"
     if result.time_scale > 1.0:
@@ -272,6 +300,8 @@ def cmd_plan(args) -> int:
         from .plots import trajectory_figure
 
         fig = trajectory_figure(robot, limits, W, result.trajectory, result.certificate)
+    if fmt != "npz":
+        _check_samples(result.trajectory.T, args.rate, str(out))
     result.trajectory.save(out, format=fmt, robot=robot, rate_hz=args.rate)
     print(_report(result))
     print(f"wrote {out} ({fmt}{f', sampled at {args.rate:g} Hz' if fmt != 'npz' else ''})")
@@ -422,6 +452,7 @@ def _demo(args, timer) -> int:
     fig = comparison_figure(robot, limits, rows, joint,
                             title=f"{robot.name} {'package sorting' if not args.waypoints else Path(args.waypoints).name}"
                                   f", joint {robot.joint_names[joint]}: TOTG-C vs TOPP-RA under peak and RMS limits")
+    _check_samples(full.trajectory.T, args.rate, str(out / "totgc.json"))
     out.mkdir(parents=True, exist_ok=True)
     files = {"totgc.npz": full.trajectory, "totgc_peak_only.npz": peak.trajectory, **toppra_files}
     for name, traj in files.items():
@@ -455,8 +486,8 @@ def build_parser() -> argparse.ArgumentParser:
             sp.add_argument("--waypoints", required=True, help="waypoints .csv or .npy, shape (N+1, n)")
 
     def intervals(sp, default=10):
-        sp.add_argument("--intervals-per-segment", type=_positive_int, default=default,
-                        help=f"intervals per segment (default {default})")
+        sp.add_argument("--intervals-per-segment", type=_intervals, default=default,
+                        help=f"intervals per segment (default {default}, at most {MAX_INTERVALS_PER_SEGMENT})")
 
     sp = sub.add_parser("plan", help="plan one path")
     common(sp)
@@ -465,7 +496,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--format", choices=FORMATS,
                     help="npz: the knots (CONTRACT section 4); csv: t, q, qd, qdd, tau rows at --rate; json: ROS "
                          "trajectory_msgs/JointTrajectory at --rate (default: from the --out suffix, else npz)")
-    sp.add_argument("--rate", type=_positive, default=100.0, help="sampling rate of csv and json, Hz (default 100)")
+    sp.add_argument("--rate", type=_rate, default=100.0,
+                    help=f"sampling rate of csv and json, Hz (default 100, at most {MAX_RATE_HZ:g})")
     sp.add_argument("--plot", help="also write a figure of the trajectory (PNG, PDF or SVG)")
     sp.set_defaults(func=cmd_plan)
 
@@ -498,7 +530,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--robot", default="ur5", help=argparse.SUPPRESS)
     sp.add_argument("--limits", help="limits JSON instead of the built-in demo limits")
     sp.add_argument("--waypoints", help="waypoints instead of the built-in package-sorting path")
-    sp.add_argument("--rate", type=_positive, default=100.0, help="sampling rate of totgc.json, Hz (default 100)")
+    sp.add_argument("--rate", type=_rate, default=100.0,
+                    help=f"sampling rate of totgc.json, Hz (default 100, at most {MAX_RATE_HZ:g})")
     sp.add_argument("--warm-start", action=argparse.BooleanOptionalAction, default=DEMO_WARM_START,
                     help="start TOTG-C from the peak-only problem on a coarser grid (paper eq. 16; tg.plan's "
                          "default). Off by default in the demo: it compiles faster without")
