@@ -54,6 +54,8 @@ def main(argv=None):
     limits = limit_set(robot, "A")
     P = random_paths(robot, limits, "A", args.paths, args.waypoints, args.seed)
     load = {"start": os.getloadavg()}
+    cache = Path(os.environ["TOTGC_CACHE_DIR"])
+    entries = lambda: len(list(cache.iterdir()))  # a worker that compiled instead of loading adds entries
 
     def local():
         out = []
@@ -68,7 +70,7 @@ def main(argv=None):
 
     ref, cold = timed(local)
     warm = [timed(local)[1] for _ in range(args.repeats)]
-    runs = [dict(mode="local", workers=0, cold_s=cold, warm_s=warm)]
+    runs = [dict(mode="local", workers=0, cold_s=cold, warm_s=warm, cache_entries_after=entries())]
     print(f"local: cold {cold:.2f} s, warm {warm}", flush=True)
     for W in args.workers:
         t0 = time.perf_counter()
@@ -86,7 +88,7 @@ def main(argv=None):
             ray.shutdown()
         for r in same:
             assert r.status == ref.status and np.allclose(r.T, ref.T, rtol=1e-9, equal_nan=True), (r.T, ref.T)
-        runs.append(dict(mode="ray", workers=W, init_s=init_s, cold_s=cold, warm_s=warm))
+        runs.append(dict(mode="ray", workers=W, init_s=init_s, cold_s=cold, warm_s=warm, cache_entries_after=entries()))
         print(f"ray {W} worker(s): init {init_s:.2f} s, cold {cold:.2f} s, warm {warm}", flush=True)
     load["end"] = os.getloadavg()
     certified = ref.status.count("certified")
@@ -110,15 +112,16 @@ def main(argv=None):
           f"{f(load['start'])}, at end {f(load['end'])} (a shared machine: the timings are noisy)",
           f"- versions: {out['versions']}",
           f"- {certified}/{args.paths} certified; every Ray run gave the local statuses and T (to 1e-9)", "",
-          "| run | ray.init (s) | cold (s) | warm runs (s) | warm median (s) | certified paths/s |",
-          "|---|---:|---:|---|---:|---:|"]
+          "| run | ray.init (s) | cold (s) | warm runs (s) | warm median (s) | certified paths/s | cache entries after |",
+          "|---|---:|---:|---|---:|---:|---:|"]
     for r in runs:
         label = "local (plan_chunks, 1 process)" if r["mode"] == "local" else f"Ray, {r['workers']} worker(s)"
         init = f"{r['init_s']:.2f}" if "init_s" in r else "-"
         md.append(f"| {label} | {init} | {r['cold_s']:.2f} | {f(r['warm_s'])} | {r['warm_median_s']:.2f} | "
-                  f"{r['certified_per_s']:.2f} |")
+                  f"{r['certified_per_s']:.2f} | {r['cache_entries_after']} |")
     md += ["", "cold: the first run (local: compiles the solver; Ray: starts the workers, which load it from the "
-               "persistent cache); warm: the same process / workers again."]
+               "persistent cache); warm: the same process / workers again. Cache entries: files in the fresh persistent "
+               "cache after the run (more after a Ray run: its workers compiled programs the cache did not hold)."]
     if overhead is not None:
         md.append(f"Ray's overhead (1 worker warm - local warm): {overhead:.2f} s per batch of {args.paths} paths "
                   f"({overhead / max(len(range(0, args.paths, args.chunk_size)), 1):.2f} s per chunk task).")
