@@ -19,6 +19,7 @@ that still fails (its retries spent, or an exception in the task) gives its path
 from __future__ import annotations
 
 import os
+import warnings
 from typing import Optional, Sequence, Union
 
 import numpy as np
@@ -119,7 +120,9 @@ def plan_ray(
     if not ray.is_initialized():
         _check_reachable(address)
         try:
-            ray.init(address=address, include_dashboard=False)
+            with warnings.catch_warnings():  # JAX's warning on os.fork: Ray's subprocesses exec at once
+                warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called")
+                ray.init(address=address, include_dashboard=False)
         except Exception as e:  # ConnectionError, ValueError, RuntimeError, ...: one line for the caller
             first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise ConnectionError(f"cannot start or reach the Ray cluster {address or '(local)'}: {first}") from None
