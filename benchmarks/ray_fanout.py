@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import os
+import resource
 import statistics
 import sys
 import tempfile
@@ -70,7 +71,15 @@ def main(argv=None):
 
     ref, cold = timed(local)
     warm = [timed(local)[1] for _ in range(args.repeats)]
-    runs = [dict(mode="local", workers=0, cold_s=cold, warm_s=warm, cache_entries_after=entries())]
+    runs = [dict(mode="local", workers=0, cold_s=cold, warm_s=warm, cache_entries_after=entries(),
+                 max_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)]
+
+    @ray.remote(num_cpus=1)
+    def max_rss_mb():
+        import resource
+
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
     print(f"local: cold {cold:.2f} s, warm {warm}", flush=True)
     for W in args.workers:
         t0 = time.perf_counter()
@@ -84,11 +93,13 @@ def main(argv=None):
                 r, s = timed(go)
                 warm.append(s)
                 same.append(r)
+            rss = max(ray.get([max_rss_mb.remote() for _ in range(2 * W)]))  # lands on the (idle) planning workers
         finally:
             ray.shutdown()
         for r in same:
             assert r.status == ref.status and np.allclose(r.T, ref.T, rtol=1e-9, equal_nan=True), (r.T, ref.T)
-        runs.append(dict(mode="ray", workers=W, init_s=init_s, cold_s=cold, warm_s=warm, cache_entries_after=entries()))
+        runs.append(dict(mode="ray", workers=W, init_s=init_s, cold_s=cold, warm_s=warm, cache_entries_after=entries(),
+                         worker_max_rss_mb=rss))
         print(f"ray {W} worker(s): init {init_s:.2f} s, cold {cold:.2f} s, warm {warm}", flush=True)
     load["end"] = os.getloadavg()
     certified = ref.status.count("certified")
@@ -112,16 +123,17 @@ def main(argv=None):
           f"{f(load['start'])}, at end {f(load['end'])} (a shared machine: the timings are noisy)",
           f"- versions: {out['versions']}",
           f"- {certified}/{args.paths} certified; every Ray run gave the local statuses and T (to 1e-9)", "",
-          "| run | ray.init (s) | cold (s) | warm runs (s) | warm median (s) | certified paths/s | cache entries after |",
-          "|---|---:|---:|---|---:|---:|---:|"]
+          "| run | ray.init (s) | cold (s) | warm runs (s) | warm median (s) | certified paths/s | cache entries after "
+          "| max RSS (MB) |", "|---|---:|---:|---|---:|---:|---:|---:|"]
     for r in runs:
         label = "local (plan_chunks, 1 process)" if r["mode"] == "local" else f"Ray, {r['workers']} worker(s)"
         init = f"{r['init_s']:.2f}" if "init_s" in r else "-"
         md.append(f"| {label} | {init} | {r['cold_s']:.2f} | {f(r['warm_s'])} | {r['warm_median_s']:.2f} | "
-                  f"{r['certified_per_s']:.2f} | {r['cache_entries_after']} |")
+                  f"{r['certified_per_s']:.2f} | {r['cache_entries_after']} | {r.get('max_rss_mb', r.get('worker_max_rss_mb')):.0f} |")
     md += ["", "cold: the first run (local: compiles the solver; Ray: starts the workers, which load it from the "
                "persistent cache); warm: the same process / workers again. Cache entries: files in the fresh persistent "
-               "cache after the run (more after a Ray run: its workers compiled programs the cache did not hold)."]
+               "cache after the run (more after a Ray run: its workers compiled programs the cache did not hold). Max RSS: the driver process for local, the largest worker "
+               "for Ray (asked by a probe task after the runs)."]
     if overhead is not None:
         md.append(f"Ray's overhead (1 worker warm - local warm): {overhead:.2f} s per batch of {args.paths} paths "
                   f"({overhead / max(len(range(0, args.paths, args.chunk_size)), 1):.2f} s per chunk task).")
