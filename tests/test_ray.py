@@ -18,8 +18,8 @@ K = "2"
 CHUNK = "2"
 
 
-@pytest.fixture(scope="session")
-def ray_cluster():
+@pytest.fixture(scope="module")
+def ray_cluster():  # module scope: the cluster's idle workers (JAX and a compiled solver each) go with this module
     ray = pytest.importorskip("ray")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield ray
