@@ -12,6 +12,7 @@ import os
 import sys
 import threading
 import time
+import warnings
 from importlib import resources
 from pathlib import Path
 
@@ -93,8 +94,6 @@ def _load_array(path: str, what: str) -> np.ndarray:
         if p.suffix.lower() == ".npy":
             A = np.load(p, allow_pickle=False)
         else:
-            import warnings
-
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # "input contained no data": reported below
                 A = np.loadtxt(p, delimiter=",", comments="#", ndmin=2)
@@ -165,7 +164,9 @@ def _load_trajectory(tg, path: str, robot, W: np.ndarray):
     if not p.is_file():
         raise InputError(f"trajectory file not found: {path}")
     try:
-        traj = tg.Trajectory.load(p)
+        with warnings.catch_warnings():  # complex arrays: an error, not their imaginary parts dropped
+            warnings.simplefilter("error", np.exceptions.ComplexWarning)
+            traj = tg.Trajectory.load(p)
     except Exception as e:
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
         raise InputError(f"cannot read trajectory {path}: {msg}") from None
