@@ -27,7 +27,9 @@ from totgc_jax.planner import PathResult, PlanResult  # noqa: E402
 from totgc_jax.problem.grid import Grid  # noqa: E402
 
 QUIET = [HealthCheck.too_slow, HealthCheck.function_scoped_fixture]  # the fixtures hold for every example
-FAST = settings(max_examples=40, deadline=None, suppress_health_check=QUIET, database=None)
+#: examples per property (TOTGC_PROPERTY_EXAMPLES=1000 for a longer hunt; 40 keep the module under 30 s)
+EXAMPLES = int(os.environ.get("TOTGC_PROPERTY_EXAMPLES", "40"))
+FAST = settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=QUIET, database=None)
 
 ROBOT = tg.load_robot("ur5")
 LIMITS = tg.Limits.default(ROBOT)
@@ -148,7 +150,7 @@ def mutated_limits(draw):
         if how == "delete" and isinstance(node, dict):
             del node[path[-1]]
         elif how == "scale" and isinstance(old, (int, float)) and not isinstance(old, bool):
-            node[path[-1]] = old * 10.0 ** draw(st.integers(-330, 330))
+            node[path[-1]] = old * float(f"1e{draw(st.integers(-330, 330))}")  # 1e330: inf
         else:
             node[path[-1]] = draw(json_values)
     return d
@@ -272,6 +274,66 @@ def test_waypoints_and_paths_npy_reader(inputs, content, batch):
 
 
 INPUTS = ["limits.json", "W.csv", "P.npy", "traj.npz"]
+
+
+@st.composite
+def trajectory_files(draw):
+    """(suffix, bytes): a trajectory npz with fields replaced (any shape, dtype or value; waypoint indices out of
+    range), or garbage under a trajectory suffix."""
+    suffix = draw(st.sampled_from([".npz", ".json", ".csv"]))
+    if suffix != ".npz" or draw(st.booleans()):
+        return suffix, draw(st.binary(max_size=300) | json_values.map(lambda v: json.dumps(v).encode())
+                            | st.just(json.dumps({"totgc_knots": draw(json_values)}).encode()))
+    traj = rest_trajectory(GOOD_W)
+    fields = {k: getattr(traj, k) for k in ("t", "q", "qd", "qdd", "tau", "waypoint_index")}
+    fields["joint_names"] = np.array(traj.joint_names)
+    for key in draw(st.lists(st.sampled_from(sorted(fields)), min_size=1, max_size=3, unique=True)):
+        how = draw(st.sampled_from(["indices", "value", "array", "drop"]))
+        if how == "indices" and key == "waypoint_index":
+            fields[key] = np.array(draw(st.lists(st.integers(-(2**62), 2**62) | st.integers(-5, 5),
+                                                 min_size=3, max_size=3)))
+        elif how == "value" and fields[key].dtype.kind == "f":
+            a = fields[key].copy()
+            a.flat[draw(st.integers(0, a.size - 1))] = draw(any_float)
+            fields[key] = a
+        elif how == "drop":
+            del fields[key]
+        else:
+            fields[key] = draw(npy_arrays)
+    buf = io.BytesIO()
+    np.savez(buf, **fields)
+    return suffix, buf.getvalue()
+
+
+def complex_trajectory_npz():
+    traj, buf = rest_trajectory(GOOD_W), io.BytesIO()
+    np.savez(buf, **{k: getattr(traj, k) for k in ("t", "qd", "qdd", "tau", "waypoint_index")}, q=traj.q + 1j)
+    return buf.getvalue()
+
+
+@FAST
+@given(case=trajectory_files())
+def test_check_trajectory_reader(inputs, case):
+    suffix, content = case
+    with tempfile.TemporaryDirectory(dir=inputs) as tmp:
+        traj = write(inputs, f"{Path(tmp).name}{suffix}", content)
+        try:
+            code, out, err = run(["check", "--limits", str(inputs / "limits.json"), "--waypoints",
+                                  str(inputs / "W.csv"), str(traj)], tmp)
+        finally:
+            traj.unlink()
+        if code != 2:
+            assert "certified" in out or "violates_limits" in out or "misses_waypoints" in out \
+                or "inconsistent_knots" in out, out
+
+
+def test_check_complex_trajectory(inputs):
+    """The failure found (fixed): a complex array in a trajectory npz was read with its imaginary part dropped."""
+    with tempfile.TemporaryDirectory(dir=inputs) as tmp:
+        traj = write(inputs, "complex_traj.npz", complex_trajectory_npz())
+        code, out, err = run(["check", "--limits", str(inputs / "limits.json"), "--waypoints", str(inputs / "W.csv"),
+                              str(traj)], tmp)
+        assert code == 2 and "imaginary" in err, err
 
 
 def argv_tokens():
