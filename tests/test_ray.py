@@ -51,12 +51,14 @@ def assert_same_batch(data, local):
     np.testing.assert_array_equal(data["joint_names"], local["joint_names"])
 
 
-def test_cli_batch_on_ray_equals_local_batch(ray_cluster, batch, capsys):
+def test_cli_batch_on_ray_equals_local_batch(ray_cluster, batch, capsys, monkeypatch):
     d, _, local = batch
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)
     code = main(["batch", "--paths", str(d / "P.npy"), "--out", str(d / "ray.npz"), "--intervals-per-segment", K,
                  "--chunk-size", CHUNK, "--ray"])
-    out = capsys.readouterr().out
-    assert code == 1 and "2/3 certified" in out and "path 1: infeasible" in out
+    captured = capsys.readouterr()
+    assert code == 1 and "2/3 certified" in captured.out and "path 1: infeasible" in captured.out
+    assert "planning (ray)" in captured.err and "2/2" in captured.err  # the bar, over the chunks
     with np.load(d / "ray.npz") as data:
         assert_same_batch({k: data[k] for k in data.files}, local)
 
