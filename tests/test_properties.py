@@ -394,23 +394,24 @@ EXTREME = st.sampled_from([1e-300, 1e-12, 1e-6, 1e-3, 1e3, 1e6, 1e12, 1e300])
 @given(scale=EXTREME, kind=st.sampled_from(["velocity", "acceleration", "torque", "waypoints"]))
 def test_real_planner_on_extreme_numbers(inputs, scale, kind):
     """Valid inputs of extreme magnitude (limits scaled, RMS with their peaks; or waypoint steps scaled): a plan
-    (exit 0 or 1, written) or one line and exit 2. The solver's shapes are those of tests/test_ray.py."""
+    (exit 0 or 1, written) or one line and exit 2. `batch` of 2 paths in one chunk: the compiled shape of
+    tests/test_ray.py (3 waypoints, 2 intervals per segment, 2 paths, the default RMS keys)."""
     with tempfile.TemporaryDirectory(dir=inputs) as tmp:
         d = json.loads(json.dumps(GOOD_LIMITS))
-        W = GOOD_W.copy()
+        P = np.stack([GOOD_W, GOOD_W[::-1]])
         if kind == "waypoints":
-            W = W[0] + (W - W[0]) * min(scale, 1.0)  # tiny steps (huge ones leave the position limits)
+            P = P[:, :1] + (P - P[:, :1]) * min(scale, 1.0)  # tiny steps (huge ones leave the position limits)
         else:
             d[kind]["peak"] = [p * scale for p in d[kind]["peak"]]
             for k in d[kind].get("rms", {}):
                 d[kind]["rms"][k] = [p * scale for p in d[kind]["rms"][k]]
         lim = write(inputs, f"{Path(tmp).name}.json", json.dumps(d).encode())
-        w = inputs / f"{Path(tmp).name}.csv"
-        np.savetxt(w, W, delimiter=",")
+        paths = write(inputs, f"{Path(tmp).name}.npy", npy_bytes(P))
         try:
-            code, out, err = run(plan_argv(inputs, limits=lim, waypoints=w), tmp)
+            code, out, err = run(["batch", "--limits", str(lim), "--paths", str(paths), "--out", "out.npz",
+                                  "--intervals-per-segment", "2", "--chunk-size", "2"], tmp)
         finally:
             lim.unlink()
-            w.unlink()
+            paths.unlink()
         if code != 2:
             assert_planned(code, out, tmp)

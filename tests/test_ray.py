@@ -6,6 +6,7 @@ padded): the local batch compiles the solver once and fills the persistent compi
 which every Ray worker loads it.
 """
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -21,7 +22,9 @@ CHUNK = "2"
 @pytest.fixture(scope="module")
 def ray_cluster():  # module scope: the cluster's idle workers (JAX and a compiled solver each) go with this module
     ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    with warnings.catch_warnings():  # JAX's os.fork warning: Ray's subprocesses exec at once
+        warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called")
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield ray
     ray.shutdown()
 
