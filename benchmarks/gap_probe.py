@@ -30,7 +30,8 @@ def probe(robot, limits, W, ip: dict, intervals: int) -> dict:
 
     from totgc_jax import planner
     from totgc_jax.problem import nlp
-    from totgc_jax.problem.grid import Grid, rollout, interval_lengths
+    from totgc_jax.baselines.ipopt import rollout
+    from totgc_jax.problem.grid import Grid
     from totgc_jax.solver import alm
 
     grid = Grid.make(intervals, W.shape[0] - 1)
@@ -42,7 +43,7 @@ def probe(robot, limits, W, ip: dict, intervals: int) -> dict:
         x_jax, d0 = sol.x[0], sol.d0[0]
         dur_jax = np.asarray(nlp.decode(layout, x_jax, Wj, d0, limits)[0])
         durations, u = jnp.asarray(ip["durations"]), jnp.asarray(ip["qdd"])
-        _, qd = rollout(Wj[0], interval_lengths(grid, durations), u)
+        _, qd = rollout(np.asarray(W[0]), np.repeat(np.asarray(durations) / grid.m, grid.m), np.asarray(u))
         V = qd[np.asarray(grid.waypoint_index)]
         x_ip = nlp.encode(layout, durations, V, u, d0, limits)
         temp = float(opts.temperature_min)

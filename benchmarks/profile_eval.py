@@ -87,15 +87,15 @@ def functions(pkg, robot, limits, layout, rho: float = 1e3, temperature: float =
         return nlp.objective(layout, x, W, d0, limits) + jnp.sum(jnp.maximum(0.0, lam + rho * g) ** 2 - lam**2) / (2 * rho)
 
     def states(x, W, d0):
-        h, u, q, qd = nlp.motion(layout, x, W, d0, limits)
-        return (h, u, qd) + grid.node_states(q, qd, h, u) + (grid.vertex_positions(q, qd, h),)
+        st = nlp.states(layout, x, W, d0, limits)
+        return (st.h, st.u, nlp.knots(st)[1], st.q, st.qd, grid.vertex_positions(st.q[:, 0], st.qd[:, 0], st.u, st.h))
 
     def torque(qn, qdn, u):
         return dyn.inverse_dynamics(robot, qn, qdn, jnp.broadcast_to(u[:, None], qn.shape))
 
     def rms(h, qdn, tau, W):
         rest = dyn.gravity(robot, jnp.stack([W[0], W[-1]]))
-        return C.rms_constraints(limits, h, qdn, tau, rest[0], rest[1], jnp.asarray(temperature, h.dtype))
+        return C.rms_constraints(limits, h, qdn**2, tau**2, rest[0], rest[1], jnp.asarray(temperature, h.dtype))
 
     # each piece: (function, its arguments from the states of x)
     return dict(

@@ -5,7 +5,8 @@ import jax
 import jax.numpy as jnp
 
 from totgc_jax.problem import constraints as C
-from totgc_jax.problem.grid import NODE_FRACTIONS, rollout, vertex_positions
+from totgc_jax.baselines.ipopt import rollout
+from totgc_jax.problem.grid import NODE_FRACTIONS, vertex_positions
 
 
 @pytest.fixture
@@ -25,7 +26,7 @@ def test_window_mean_squares_are_exact_for_quadratic_signals(x64):
     x = lambda t: coef[0] + coef[1] * t[..., None] + coef[2] * t[..., None] ** 2
     nodes = t_knots[:-1, None] + NODE_FRACTIONS[None] * h[:, None]  # (M, 9)
     rest0, restN = np.array([0.3, -1.0]), np.array([2.0, 0.5])
-    ms = np.asarray(C.window_mean_squares(jnp.asarray(h), C.cell_squares(jnp.asarray(x(nodes))),
+    ms = np.asarray(C.window_mean_squares(jnp.asarray(h), C.cells(jnp.asarray(x(nodes)) ** 2),
                                           jnp.asarray(rest0), jnp.asarray(restN), jnp.asarray(w), jnp.asarray(1e-10)))
 
     def F(t):  # exact integral of x^2 from 0 to t, rest outside [0, T]
@@ -46,10 +47,10 @@ def test_window_mean_squares_are_exact_for_quadratic_signals(x64):
 def test_cell_integrals_match_boole(x64):
     h = jnp.asarray([0.2, 0.4])
     xn = jnp.asarray(np.linspace(0, 1, 18).reshape(2, 9, 1))
-    I = C.cell_integrals(h, C.cell_squares(xn))
+    I = C.cell_integrals(h, C.cells(xn**2))
     assert I.shape == (4, 1)
     # x linear in every cell -> x^2 quadratic: Boole is exact
-    cells = np.asarray(C.cell_squares(xn))[..., 0]
+    cells = np.asarray(C.cells(xn**2))[..., 0]
     x0, x1 = np.sqrt(cells[:, 0]), np.sqrt(cells[:, -1])
     L = np.repeat(np.asarray(h) / 2, 2)
     np.testing.assert_allclose(np.asarray(I)[:, 0], L * (x0**2 + x0 * x1 + x1**2) / 3, rtol=1e-12)
@@ -60,11 +61,12 @@ def test_vertex_positions_are_the_extremes_between_knots(x64):
     rng = np.random.default_rng(3)
     h = rng.uniform(0.1, 0.5, 40)
     u = rng.uniform(1.0, 3.0, (40, 2)) * np.where(np.arange(40) % 4 < 2, 1.0, -1.0)[:, None]  # velocity oscillates
-    q, qd = rollout(jnp.zeros(2), jnp.asarray(h), jnp.asarray(u))
+    q, qd = rollout(np.zeros(2), h, u)
     s = np.linspace(0.0, 1.0, 20001)[None, :, None] * h[:, None, None]
     dense = np.asarray(q)[:-1, None] + np.asarray(qd)[:-1, None] * s + 0.5 * u[:, None] * s**2
     turns = np.asarray(qd)[:-1] * np.asarray(qd)[1:] < 0
     extreme = np.where(u > 0, dense.min(axis=1), dense.max(axis=1))
     expected = np.where(turns, extreme, np.asarray(q)[:-1])
     assert turns.sum() >= 10
-    np.testing.assert_allclose(vertex_positions(q, qd, jnp.asarray(h)), expected, atol=1e-8)
+    vertex = vertex_positions(jnp.asarray(q[:-1]), jnp.asarray(qd[:-1]), jnp.asarray(u), jnp.asarray(h))
+    np.testing.assert_allclose(vertex, expected, atol=1e-8)

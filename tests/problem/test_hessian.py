@@ -1,0 +1,70 @@
+"""The structured merit Hessian (problem/hessian.py) against dense AD of the same merit."""
+import numpy as np
+import pytest
+import jax
+import jax.numpy as jnp
+
+import totgc_jax as tg
+from totgc_jax.problem import constraints as C
+from totgc_jax.problem import hessian, nlp
+from totgc_jax.problem.grid import Grid
+
+
+def _problem(robot, limits, seed=0):
+    rng = np.random.default_rng(seed)
+    W = jnp.asarray(rng.uniform(-1.0, 1.0, (3, robot.n)))
+    layout = nlp.Layout(Grid.make(3, 2), robot.n)
+    d0 = nlp.initial_durations(W, limits)
+    x = jnp.asarray(rng.normal(size=layout.size) * 0.3)
+    return layout, W, d0, x, rng
+
+
+@pytest.mark.parametrize("rms", [False, True])
+def test_merit_derivatives_equal_dense_ad(robot, rms):
+    """Value, gradient and Hessian equal jax.hessian of the PHR merit, with active peak and RMS rows."""
+    limits = tg.Limits.default(robot, acceleration=20.0, velocity_rms={"whole": 0.5, "2.0": 0.6},
+                               torque_rms={"whole": 0.1, "0.5": 0.15})
+    if not rms:
+        limits = limits.peak_only()
+    with jax.enable_x64(True):
+        layout, W, d0, x, rng = _problem(robot, limits)
+        temp = 0.05
+        m = nlp.constraint_values(layout, x, W, d0, robot, limits, temp).shape[0]
+        lam = jnp.asarray(np.abs(rng.normal(size=m)) * 8.0)
+        rho = 10.0
+
+        def merit(x):
+            g = nlp.constraint_values(layout, x, W, d0, robot, limits, temp)
+            return nlp.objective(layout, x, W, d0, limits) + jnp.sum(jnp.maximum(0, lam + rho * g) ** 2 - lam**2) / (2 * rho)
+
+        g = nlp.constraint_values(layout, x, W, d0, robot, limits, temp)
+        active = lam + rho * g > 0
+        assert int(active.sum()) >= 5 and (not rms or bool(active[-2 * (8 * 6 + 1) * 6:].any()))
+        value, grad, H = jax.jit(lambda x: hessian.merit_derivatives(layout, x, W, d0, robot, limits, temp, lam, rho,
+                                                                    10_000))(x)
+        Hd = jax.hessian(merit)(x)
+        np.testing.assert_allclose(value, merit(x), rtol=1e-12)
+        np.testing.assert_allclose(grad, jax.grad(merit)(x), atol=1e-11 * float(jnp.max(jnp.abs(grad))))
+        np.testing.assert_allclose(H, Hd, atol=1e-11 * float(jnp.max(jnp.abs(Hd))))
+
+
+def test_rms_row_equals_the_row_of_rms_constraints(robot):
+    limits = tg.Limits.default(robot, velocity_rms={"whole": 0.5, "2.0": 0.6}, torque_rms={"whole": 0.1, "0.5": 0.15})
+    rng = np.random.default_rng(1)
+    M, n = 6, robot.n
+    with jax.enable_x64(True):
+        h = jnp.asarray(rng.uniform(0.1, 0.5, M))
+        qd2, tau2 = jnp.asarray(rng.uniform(0, 4, (M, 9, n))), jnp.asarray(rng.uniform(0, 1e3, (M, 9, n)))
+        r0, r1 = jnp.asarray(rng.uniform(0, 10, n)), jnp.asarray(rng.uniform(0, 10, n))
+        g = C.rms_constraints(limits, h, qd2, tau2, r0, r1, 0.05)
+        rows = jax.jit(jax.vmap(lambda r: C.rms_row(limits, h, qd2, tau2, r0, r1, 0.05, r)))(jnp.arange(g.shape[0]))
+        np.testing.assert_allclose(rows, g, atol=1e-12)
+
+
+def test_segment_states_hit_the_waypoints(robot):
+    limits = tg.Limits.default(robot)
+    with jax.enable_x64(True):
+        layout, W, d0, x, _ = _problem(robot, limits)
+        q, qd = nlp.knots(nlp.states(layout, x, W, d0, limits))
+        np.testing.assert_allclose(q[layout.grid.waypoint_index], W, atol=1e-12)
+        np.testing.assert_allclose(qd[jnp.asarray([0, -1])], 0.0, atol=1e-12)
