@@ -48,8 +48,14 @@ def _phr(lam, rho, g):
     return jnp.sum(jnp.maximum(0.0, lam + rho * g) ** 2) / (2.0 * rho)
 
 
-def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, lam, rho, coupled_rows: int):
-    """Value, gradient (size,) and generalised Hessian (size, size) of the PHR merit at x."""
+def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, lam, rho, coupled_rows: int,
+                      margin: float = 0.0):
+    """Value, gradient (size,) and generalised Hessian (size, size) of the PHR merit at x.
+
+    ``margin`` > 0 counts a row as active in the Gauss-Newton terms already when
+    lam + rho g > -rho margin (g within ``margin`` of its bound), not only when > 0: the rows
+    that the next step is about to activate then shape it.
+    """
     n, grid = layout.n, layout.grid
     m, N = grid.m, grid.N
     dt = x.dtype
@@ -92,10 +98,18 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
         c_qd = c_tau = jnp.zeros((grid.M, 9, n), dt)
     st_fixed = _states(P, dur, m)
 
-    def local(P):  # the node-separable part of the merit, h fixed
-        tau = _torques(robot, P)
+    def peaks(P):
         st = st_fixed._replace(q=P[..., :n], qd=P[..., n:2 * n], u=P[:, 0, 2 * n:])
-        return (_phr(lam_peak, rho, nlp.peak_values(st, tau, limits))
+        return nlp.peak_values(st, _torques(robot, P), limits)
+
+    g_peak = peaks(P)
+    t_peak = lam_peak + rho * g_peak
+    mu_peak, a_peak = jnp.maximum(0.0, t_peak), rho * (t_peak > -rho * margin)
+
+    def local(P):  # the node-separable part of the merit's second-order model, h fixed
+        g = peaks(P)
+        tau = _torques(robot, P)
+        return (jnp.sum(mu_peak * g + 0.5 * a_peak * (g - g_peak) ** 2)
                 + jnp.sum(c_qd * P[..., n:2 * n] ** 2) + jnp.sum(c_tau * tau**2))
 
     grad_local = jax.grad(local)
@@ -147,7 +161,7 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
             row = lambda qd2, tau2, dur, r: C.rms_row(limits, jnp.repeat(dur / m, m), qd2, tau2, rest[0], rest[1],
                                                       temperature, r)
             d_qd2, d_tau2, d_dur = jax.vmap(jax.grad(row, argnums=(0, 1, 2)), (None, None, None, 0))(qd2, tau2, dur, rows)
-            on = (top > 0).astype(dt)
+            on = (top > -rho * margin).astype(dt)
             G = to_variables(d_qd2 * on[:, None, None, None], d_tau2 * on[:, None, None, None], d_dur * on[:, None])
             H = H + rho * G.T @ G
     return value, grad, H[:size, :size]
