@@ -566,7 +566,7 @@ _trajectory.defvjp(_trajectory_fwd, _trajectory_bwd)
 
 
 class TracedTrajectory(NamedTuple):
-    """Knot arrays of a differentiable solve (CONTRACT section 4 names; leading axis B for a batch)."""
+    """Knot arrays of a differentiable solve, named as `totgc_jax.Trajectory` (leading axis B for a batch)."""
 
     t: jax.Array  # (M+1,) s
     q: jax.Array  # (M+1, n)

@@ -79,7 +79,7 @@ class PlanResult:
         return self.paths[i]
 
     def save(self, path) -> None:
-        """Batch npz of CONTRACT section 4 (failed paths: NaN-filled arrays)."""
+        """Write the batch npz of docs/files.md (failed paths: NaN-filled arrays)."""
         ok = [p.trajectory for p in self.paths if p.trajectory is not None]
         if not ok:
             raise ValueError("no path has a trajectory to save")
@@ -151,7 +151,7 @@ def _solve_alm(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALMOption
     f = lambda x: nlp.objective(layout, x, W, d0, limits)
     g = lambda x, temp: nlp.constraint_values(layout, x, W, d0, robot, limits, temp)
     d = lambda x, lam, rho, temp: hessian.merit_derivatives(layout, x, W, d0, robot, limits, temp, lam, rho,
-                                                            hessian.COUPLED_ROWS)
+                                                            hessian.COUPLED_ROWS, hessian.ACTIVE_MARGIN)
     return alm.solve(f, g, x0, opts, d)
 
 

@@ -41,6 +41,10 @@ from . import nlp
 
 #: active coupled (RMS) rows whose Gauss-Newton term enters the Hessian, the largest lam + rho g first
 COUPLED_ROWS = 64
+#: rows within this (scaled) distance of their bound count as active in the Gauss-Newton terms: without it
+#: the model misses the rows that a step activates (on a 6-waypoint set-B ur5 path, a step of norm 2e-3
+#: predicted a decrease of 5e-5 and the merit rose by 1.6e-3; with 0.01 the ratio was 1.1-1.2)
+ACTIVE_MARGIN = 0.01
 
 
 def _phr(lam, rho, g):
