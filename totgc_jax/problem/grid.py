@@ -66,11 +66,6 @@ class Grid:
         return np.repeat(np.arange(self.N), self.intervals)
 
     @property
-    def local(self) -> np.ndarray:
-        """(M,) index of every interval inside its segment."""
-        return np.concatenate([np.arange(m) for m in self.intervals])
-
-    @property
     def waypoint_index(self) -> np.ndarray:
         """(N+1,) knot index of each waypoint."""
         return np.concatenate([[0], np.cumsum(self.intervals)])
@@ -83,11 +78,6 @@ class Grid:
         """Largest common divisor f of the M_i with M_i / f >= 2 and f <= 5 (1: no coarser grid)."""
         g = int(np.gcd.reduce(np.array(self.intervals)))
         return max([f for f in range(1, 6) if g % f == 0 and min(self.intervals) // f >= 2])
-
-
-def interval_lengths(grid: Grid, durations):
-    """(M,) interval lengths h_k (s) from segment durations (N,) (s)."""
-    return durations[grid.segment] / jnp.asarray(grid.intervals, durations.dtype)[grid.segment]
 
 
 def _projection_rows(m: int, dtype):
