@@ -18,6 +18,9 @@ import jax.numpy as jnp
 from .inner import Memory, lbfgs_minimize
 from .newton import newton_minimize
 
+#: the Newton step's Hessian shift at the first outer iteration
+NEWTON_SHIFT0 = 1e-4
+
 
 class ALMOptions(NamedTuple):
     """Solver settings (hashable: they are static under jit)."""
@@ -68,6 +71,8 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
     merit_derivatives(x, lam, rho, temperature) -> (value, gradient, Hessian) of the merit (the
     module docstring), for ``opts.inner == "newton"``.
     """
+    if opts.inner not in ("lbfgs", "newton"):
+        raise ValueError(f"ALMOptions.inner must be 'lbfgs' or 'newton', got {opts.inner!r}")
     dt = x0.dtype
     m = jax.eval_shape(constraints, x0, jnp.asarray(opts.temperature0, dt)).shape[0]
 
@@ -75,7 +80,8 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
         return jnp.maximum(opts.temperature0 * opts.temperature_decay ** k.astype(dt), opts.temperature_min).astype(dt)
 
     def outer(carry):
-        x, lam, rho, viol_prev, f_prev, done, k, n_inner, _, mem = carry
+        # inner_state: what the inner step carries between outer iterations (L-BFGS curvature pairs, or the Newton shift)
+        x, lam, rho, viol_prev, f_prev, done, k, n_inner, _, inner_state = carry
         temp = temperature(k)
 
         def lagrangian(z):
@@ -87,12 +93,12 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
         budget = jnp.where(at_min_temp, opts.inner_iterations, opts.anneal_inner_iterations)
         if opts.inner == "newton":
             inner = newton_minimize(lagrangian, lambda z: merit_derivatives(z, lam, rho, temp), x,
-                                    jnp.where(done, 0, opts.newton_iterations), opts.gtol, mem)
-            x_new, g, its, mem_new = inner.x, inner.aux, inner.iterations, inner.shift
+                                    jnp.where(done, 0, opts.newton_iterations), opts.gtol, inner_state)
+            x_new, g, its, inner_state = inner.x, inner.aux, inner.iterations, inner.shift
         else:
             inner = lbfgs_minimize(lagrangian, x, jnp.where(done, 1, budget), opts.gtol,
-                                   mem if opts.keep_memory else empty)
-            x_new, g, its, mem_new = inner.x, inner.aux, inner.evaluations, inner.memory
+                                   inner_state if opts.keep_memory else start)
+            x_new, g, its, inner_state = inner.x, inner.aux, inner.evaluations, inner.memory
         viol = jnp.max(jnp.maximum(g, 0.0))
         comp = jnp.max(jnp.abs(jnp.maximum(g, -lam / rho)))
         lam_new = jnp.maximum(0.0, lam + rho * g)
@@ -100,15 +106,15 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
         rho_new = jnp.where(grow, jnp.minimum(rho * opts.rho_growth, opts.rho_max), rho)
         f = objective(x_new)
         now_done = at_min_temp & (viol <= opts.feasibility_tol) & (jnp.abs(f - f_prev) <= opts.objective_rtol * jnp.abs(f))
-        new = (x_new, lam_new, rho_new, comp, f, now_done, k + 1, n_inner + its, viol, mem_new)
+        new = (x_new, lam_new, rho_new, comp, f, now_done, k + 1, n_inner + its, viol, inner_state)
         # under vmap a finished member keeps its state while the others go on
         return jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), carry, new)
 
     def keep_going(carry):
         return ~carry[5] & (carry[6] < opts.outer_iterations)
 
-    empty = Memory.empty(x0.shape[0], dt, opts.memory) if opts.inner != "newton" else jnp.asarray(1e-4, dt)
+    start = Memory.empty(x0.shape[0], dt, opts.memory) if opts.inner == "lbfgs" else jnp.asarray(NEWTON_SHIFT0, dt)
     init = (x0, jnp.zeros(m, dt), jnp.asarray(opts.rho0, dt), jnp.asarray(jnp.inf, dt),
-            objective(x0), jnp.asarray(False), jnp.asarray(0), jnp.asarray(0), jnp.asarray(jnp.inf, dt), empty)
+            objective(x0), jnp.asarray(False), jnp.asarray(0), jnp.asarray(0), jnp.asarray(jnp.inf, dt), start)
     x, lam, rho, _, f, done, k, n_inner, viol, _ = jax.lax.while_loop(keep_going, outer, init)
     return ALMResult(x, lam, f, viol, done, k, n_inner, temperature(jnp.maximum(k - 1, 0)))
