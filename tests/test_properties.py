@@ -209,6 +209,19 @@ def write(folder, name, content: bytes):
     return p
 
 
+def plan_with_file(inputs, option, suffix, content):
+    """`totgc plan` with ``content`` as the file of ``option`` (written beside the watched output folder):
+    exit 2 with one line, or a plan."""
+    with tempfile.TemporaryDirectory(dir=inputs) as tmp:
+        f = write(inputs, f"{Path(tmp).name}{suffix}", content)
+        try:
+            code, out, err = run(plan_argv(inputs, **{option: f}), tmp)
+        finally:
+            f.unlink()
+        if code != 2:
+            assert_planned(code, out, tmp)
+
+
 # ----------------------------------------------------------------------------- properties
 
 
@@ -221,27 +234,13 @@ def write(folder, name, content: bytes):
 @example(content=json.dumps({**GOOD_LIMITS, "velocity": {"peak": ["3.0"] * 6}}).encode())
 @example(content=json.dumps({**GOOD_LIMITS, "velocity": {"peak": [True] * 6}}).encode())
 def test_limits_json_reader(inputs, content):
-    with tempfile.TemporaryDirectory(dir=inputs) as tmp:
-        lim = write(inputs, f"{Path(tmp).name}.json", content)  # beside the watched folder tmp
-        try:
-            code, out, err = run(plan_argv(inputs, limits=lim), tmp)
-        finally:
-            lim.unlink()
-        if code != 2:
-            assert_planned(code, out, tmp)
+    plan_with_file(inputs, "limits", ".json", content)
 
 
 @FAST
 @given(content=csv_files)
 def test_waypoints_csv_reader(inputs, content):
-    with tempfile.TemporaryDirectory(dir=inputs) as tmp:
-        w = write(inputs, f"{Path(tmp).name}.csv", content)
-        try:
-            code, out, err = run(plan_argv(inputs, waypoints=w), tmp)
-        finally:
-            w.unlink()
-        if code != 2:
-            assert_planned(code, out, tmp)
+    plan_with_file(inputs, "waypoints", ".csv", content)
 
 
 def npz_bytes():
