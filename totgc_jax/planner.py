@@ -150,8 +150,8 @@ def _solve_alm(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALMOption
     """The augmented-Lagrangian solve of one path's NLP (``layout``, waypoints W) from x0."""
     f = lambda x: nlp.objective(layout, x, W, d0, limits)
     g = lambda x, temp: nlp.constraint_values(layout, x, W, d0, robot, limits, temp)
-    d = lambda x, lam, rho, temp: hessian.merit_derivatives(layout, x, W, d0, robot, limits, temp, lam, rho,
-                                                            hessian.COUPLED_ROWS, hessian.ACTIVE_MARGIN)
+    d = lambda x, lam, rho, temp, width: hessian.merit_derivatives(layout, x, W, d0, robot, limits, temp, lam, rho,
+                                                                   hessian.COUPLED_ROWS, hessian.ACTIVE_MARGIN, width)
     return alm.solve(f, g, x0, opts, d)
 
 

@@ -8,6 +8,7 @@ import totgc_jax as tg
 from totgc_jax.problem import constraints as C
 from totgc_jax.problem import hessian, nlp
 from totgc_jax.problem.grid import Grid
+from totgc_jax.solver import alm
 
 
 def _problem(robot, limits, seed=0):
@@ -19,9 +20,10 @@ def _problem(robot, limits, seed=0):
     return layout, W, d0, x, rng
 
 
-@pytest.mark.parametrize("rms", [False, True])
-def test_merit_derivatives_equal_dense_ad(robot, rms):
-    """Value, gradient and Hessian equal jax.hessian of the PHR merit, with active peak and RMS rows."""
+@pytest.mark.parametrize("rms, width", [(False, 0.0), (True, 0.0), (True, 0.01)])
+def test_merit_derivatives_equal_dense_ad(robot, rms, width):
+    """Value, gradient and Hessian equal jax.hessian of the PHR merit, with active peak and RMS rows;
+    also with max(0, .) smoothed (width > 0)."""
     limits = tg.Limits.default(robot, acceleration=20.0, velocity_rms={"whole": 0.5, "2.0": 0.6},
                                torque_rms={"whole": 0.1, "0.5": 0.15})
     if not rms:
@@ -35,13 +37,14 @@ def test_merit_derivatives_equal_dense_ad(robot, rms):
 
         def merit(x):
             g = nlp.constraint_values(layout, x, W, d0, robot, limits, temp)
-            return nlp.objective(layout, x, W, d0, limits) + jnp.sum(jnp.maximum(0, lam + rho * g) ** 2 - lam**2) / (2 * rho)
+            p = alm.positive_part(lam + rho * g, rho * width)
+            return nlp.objective(layout, x, W, d0, limits) + jnp.sum(p**2 - lam**2) / (2 * rho)
 
         g = nlp.constraint_values(layout, x, W, d0, robot, limits, temp)
         active = lam + rho * g > 0
         assert int(active.sum()) >= 5 and (not rms or bool(active[-2 * (8 * 6 + 1) * 6:].any()))
         value, grad, H = jax.jit(lambda x: hessian.merit_derivatives(layout, x, W, d0, robot, limits, temp, lam, rho,
-                                                                    10_000))(x)
+                                                                    10_000, width=width))(x)
         Hd = jax.hessian(merit)(x)
         np.testing.assert_allclose(value, merit(x), rtol=1e-12)
         np.testing.assert_allclose(grad, jax.grad(merit)(x), atol=1e-11 * float(jnp.max(jnp.abs(grad))))

@@ -1,5 +1,6 @@
 """The augmented-Lagrangian loop with its Newton inner step on an NLP with a known solution."""
 import numpy as np
+import pytest
 import jax
 import jax.numpy as jnp
 
@@ -18,20 +19,23 @@ def test_newton_minimises_a_nonconvex_function_from_an_indefinite_start():
         assert int(r.iterations) < 40
 
 
-def test_alm_with_newton_inner_solves_a_constrained_problem():
-    """min x0 + x1 s.t. x0^2 + x1^2 <= 2, x0 >= -5 (inactive): optimum (-1, -1), multiplier 1/2."""
+@pytest.mark.parametrize("penalty_width", [0.0, 0.03])
+def test_alm_with_newton_inner_solves_a_constrained_problem(penalty_width):
+    """min x0 + x1 s.t. x0^2 + x1^2 <= 2, x0 >= -5 (inactive): optimum (-1, -1), multiplier 1/2;
+    with the exact merit and with the smoothed one."""
     with jax.enable_x64(True):
         obj = lambda x: x[0] + x[1]
         cons = lambda x, temp: jnp.stack([x[0] ** 2 + x[1] ** 2 - 2.0, -x[0] - 5.0])
 
-        def merit(x, lam, rho, temp):
-            return obj(x) + jnp.sum(jnp.maximum(0.0, lam + rho * cons(x, temp)) ** 2 - lam**2) / (2 * rho)
+        def merit(x, lam, rho, temp, width):
+            p = alm.positive_part(lam + rho * cons(x, temp), rho * width if penalty_width else 0.0)
+            return obj(x) + jnp.sum(p**2 - lam**2) / (2 * rho)
 
-        def derivatives(x, lam, rho, temp):
-            m = lambda z: merit(z, lam, rho, temp)
+        def derivatives(x, lam, rho, temp, width):
+            m = lambda z: merit(z, lam, rho, temp, width)
             return m(x), jax.grad(m)(x), jax.hessian(m)(x)
 
-        opts = alm.ALMOptions(inner="newton", temperature0=1e-3)
+        opts = alm.ALMOptions(inner="newton", temperature0=1e-3, penalty_width=penalty_width)
         r = jax.jit(lambda x: alm.solve(obj, cons, x, opts, derivatives))(jnp.asarray([0.5, 0.0]))
         assert bool(r.converged)
         np.testing.assert_allclose(r.x, [-1.0, -1.0], atol=1e-5)

@@ -36,6 +36,7 @@ import jax
 import jax.numpy as jnp
 
 from ..robot.dynamics import inverse_dynamics
+from ..solver import alm
 from . import constraints as C
 from . import nlp
 
@@ -47,13 +48,27 @@ COUPLED_ROWS = 64
 ACTIVE_MARGIN = 0.01
 
 
-def _phr(lam, rho, g):
-    """sum(max(0, lam + rho g)^2) / (2 rho) (the constant -lam^2 term left out)."""
-    return jnp.sum(jnp.maximum(0.0, lam + rho * g) ** 2) / (2.0 * rho)
+def _exact(width) -> bool:
+    return isinstance(width, (int, float)) and width == 0
+
+
+def _phr(lam, rho, g, width):
+    """sum(p(lam + rho g)^2) / (2 rho) (the constant -lam^2 term left out), p = alm.positive_part."""
+    return jnp.sum(alm.positive_part(lam + rho * g, 0.0 if _exact(width) else rho * width) ** 2) / (2.0 * rho)
+
+
+def _weights(t, rho, width, margin):
+    """First and second derivative of p(t)^2 / (2 rho) in g (t = lam + rho g, p = alm.positive_part of
+    width rho ``width``): the multiplier and the curvature."""
+    if _exact(width):
+        return jnp.maximum(0.0, t), rho * (t > -rho * margin)
+    w = rho * width
+    p, sig = alm.positive_part(t, w), jax.nn.sigmoid(t / w)
+    return p * sig, rho * (sig**2 + p * sig * (1.0 - sig) / w)
 
 
 def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, lam, rho, coupled_rows: int,
-                      margin: float = 0.0):
+                      margin: float = 0.0, width: float = 0.0):
     """Value, gradient (size,) and generalised Hessian (size, size) of the PHR merit at x.
 
     ``margin`` > 0 counts a row as active in the Gauss-Newton terms already when
@@ -85,9 +100,9 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
 
     def merit(P, dur):
         st, tau = _states(P, dur, m), _torques(robot, P)
-        value = nlp.objective_of_durations(dur, d0) + _phr(lam_peak, rho, nlp.peak_values(st, tau, limits))
+        value = nlp.objective_of_durations(dur, d0) + _phr(lam_peak, rho, nlp.peak_values(st, tau, limits), width)
         if rms:
-            value = value + _phr(lam_rms, rho, rms_rows(P[..., n:2 * n] ** 2, tau**2, dur))
+            value = value + _phr(lam_rms, rho, rms_rows(P[..., n:2 * n] ** 2, tau**2, dur), width)
         return value
 
     value, (cP, cdur) = jax.value_and_grad(merit, argnums=(0, 1))(P, dur)
@@ -96,7 +111,7 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
     qd2, tau2 = P[..., n:2 * n] ** 2, tau**2
     if rms:
         g_rms, rms_vjp = jax.vjp(rms_rows, qd2, tau2, dur)
-        mu_rms = jnp.maximum(0.0, lam_rms + rho * g_rms)
+        mu_rms, a_rms = _weights(lam_rms + rho * g_rms, rho, width, margin)
         c_qd, c_tau, _ = rms_vjp(mu_rms)  # d(mu . g_rms)/d(x^2) at the nodes (M, 9, n)
     else:
         c_qd = c_tau = jnp.zeros((grid.M, 9, n), dt)
@@ -108,7 +123,7 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
 
     g_peak = peaks(P)
     t_peak = lam_peak + rho * g_peak
-    mu_peak, a_peak = jnp.maximum(0.0, t_peak), rho * (t_peak > -rho * margin)
+    mu_peak, a_peak = _weights(t_peak, rho, width, margin)
 
     def local(P):  # the node-separable part of the merit's second-order model, h fixed
         g = peaks(P)
@@ -161,13 +176,13 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
         if coupled_rows > 0:  # Gauss-Newton term of the active coupled rows with the largest lam + rho g
             t = lam_rms + rho * g_rms
             k = min(coupled_rows, t.shape[0])
-            top, rows = jax.lax.top_k(t, k)
+            _, rows = jax.lax.top_k(t, k)
             row = lambda qd2, tau2, dur, r: C.rms_row(limits, jnp.repeat(dur / m, m), qd2, tau2, rest[0], rest[1],
                                                       temperature, r)
             d_qd2, d_tau2, d_dur = jax.vmap(jax.grad(row, argnums=(0, 1, 2)), (None, None, None, 0))(qd2, tau2, dur, rows)
-            on = (top > -rho * margin).astype(dt)
+            on = jnp.sqrt(a_rms[rows])
             G = to_variables(d_qd2 * on[:, None, None, None], d_tau2 * on[:, None, None, None], d_dur * on[:, None])
-            H = H + rho * G.T @ G
+            H = H + G.T @ G
     return value, grad, H[:size, :size]
 
 

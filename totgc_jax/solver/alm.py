@@ -22,6 +22,21 @@ from .newton import newton_minimize
 NEWTON_SHIFT0 = 1e-4
 
 
+def positive_part(t, width):
+    """max(0, t), or its smooth version width * softplus(t / width) (same units as t) unless width is
+    the number 0."""
+    if isinstance(width, (int, float)) and width == 0:
+        return jnp.maximum(0.0, t)
+    return width * jax.nn.softplus(t / width)
+
+
+def multiplier(t, width):
+    """d/dt positive_part(t)^2 / 2: the multiplier estimate max(0, t), or its smooth version."""
+    if isinstance(width, (int, float)) and width == 0:
+        return jnp.maximum(0.0, t)
+    return positive_part(t, width) * jax.nn.sigmoid(t / width)
+
+
 class ALMOptions(NamedTuple):
     """Solver settings (hashable: they are static under jit)."""
 
@@ -46,6 +61,9 @@ class ALMOptions(NamedTuple):
     temperature0: float = 0.3
     temperature_decay: float = 0.5
     temperature_min: float = 1e-3
+    # the merit's max(0, lam + rho g) smoothed over a width of penalty_width x temperature in g (0: exact):
+    # the merit is then twice differentiable, as the Newton step needs
+    penalty_width: float = 0.0
     keep_memory: bool = True  # carry the L-BFGS curvature pairs from one outer iteration to the next
     # L-BFGS curvature pairs: on 6 set-B paths 20 instead of 10 took 10% fewer evaluations and gave
     # T 0.02-3.4% shorter (benchmarks/results/solver_options.md); 40 gave 0.02-0.15% shorter T
@@ -68,8 +86,8 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
           merit_derivatives: Callable = None) -> ALMResult:
     """Solve min objective(x) s.t. constraints(x, temperature) <= 0 from x0 (flat vector).
 
-    merit_derivatives(x, lam, rho, temperature) -> (value, gradient, Hessian) of the merit (the
-    module docstring), for ``opts.inner == "newton"``.
+    merit_derivatives(x, lam, rho, temperature, width) -> (value, gradient, Hessian) of the merit (the
+    module docstring, max(0, .) smoothed over ``width`` in g), for ``opts.inner == "newton"``.
     """
     if opts.inner not in ("lbfgs", "newton"):
         raise ValueError(f"ALMOptions.inner must be 'lbfgs' or 'newton', got {opts.inner!r}")
@@ -83,16 +101,18 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
         # inner_state: what the inner step carries between outer iterations (L-BFGS curvature pairs, or the Newton shift)
         x, lam, rho, viol_prev, f_prev, done, k, n_inner, _, inner_state = carry
         temp = temperature(k)
+        width = opts.penalty_width * temp if opts.penalty_width else 0.0
+        w_t = rho * width if opts.penalty_width else 0.0  # the same width in units of lam + rho g
 
         def lagrangian(z):
             g = constraints(z, temp)
-            value = objective(z) + jnp.sum(jnp.maximum(0.0, lam + rho * g) ** 2 - lam**2) / (2.0 * rho)
+            value = objective(z) + jnp.sum(positive_part(lam + rho * g, w_t) ** 2 - lam**2) / (2.0 * rho)
             return value, g
 
         at_min_temp = temp <= opts.temperature_min * 1.0001
         budget = jnp.where(at_min_temp, opts.inner_iterations, opts.anneal_inner_iterations)
         if opts.inner == "newton":
-            inner = newton_minimize(lagrangian, lambda z: merit_derivatives(z, lam, rho, temp), x,
+            inner = newton_minimize(lagrangian, lambda z: merit_derivatives(z, lam, rho, temp, width), x,
                                     jnp.where(done, 0, opts.newton_iterations), opts.gtol, inner_state)
             x_new, g, its, inner_state = inner.x, inner.aux, inner.iterations, inner.shift
         else:
@@ -101,7 +121,7 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
             x_new, g, its, inner_state = inner.x, inner.aux, inner.evaluations, inner.memory
         viol = jnp.max(jnp.maximum(g, 0.0))
         comp = jnp.max(jnp.abs(jnp.maximum(g, -lam / rho)))
-        lam_new = jnp.maximum(0.0, lam + rho * g)
+        lam_new = multiplier(lam + rho * g, w_t)
         grow = comp > opts.rho_trigger * viol_prev
         rho_new = jnp.where(grow, jnp.minimum(rho * opts.rho_growth, opts.rho_max), rho)
         f = objective(x_new)
