@@ -128,8 +128,9 @@ def groups() -> list:
         _g("xarm7_4x6", "xarm7", 4, 6, 4),
         _g("ur5_3x8", "ur5", 3, 8, 4),
         _g("panda_3x10", "panda", 3, 10, 3),
-        _g("ur10_12x4", "ur10", 12, 4, 2),
-        _g("xarm7_12x10", "xarm7", 12, 10, 1, sets=("default", "B") + INFEASIBLE),
+        _g("ur10_12x4", "ur10", 12, 4, 3),
+        _g("xarm7_12x6", "xarm7", 12, 6, 1, sets=("default", "B", "tight") + INFEASIBLE),
+        _g("ur10_10x10", "ur10", 10, 10, 1, sets=("default", "B") + INFEASIBLE),
         _g("ur5_30x4", "ur5", 30, 4, 2, sets=("default",) + INFEASIBLE[:1], extra=(Batch("default", "stops"),)),
     ]
 
@@ -341,6 +342,7 @@ def run_group(name: str) -> dict:
         out["batches"].append(rec)
     out["wall_s"] = time.perf_counter() - start
     out["load_average"] = os.getloadavg()
+    out["commit"] = _commit()
     return out
 
 
@@ -366,13 +368,20 @@ def run_groups(names, force: bool, timeout: float) -> None:
             continue
         t0 = time.perf_counter()
         cmd = [sys.executable, __file__, "group", g.name, "--out", str(f)]
-        try:
-            proc = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=timeout)
-            rc, stdout, stderr = proc.returncode, proc.stdout, proc.stderr
-        except subprocess.TimeoutExpired as e:
-            rc, stdout, stderr = "timeout", _text(e.stdout), _text(e.stderr)
+        f.unlink(missing_ok=True)
+        log, err = RAW / f"{g.name}.log", RAW / f"{g.name}.stderr"
+        with open(log, "w") as out_f, open(err, "w") as err_f:  # the progress lines, as they come
+            proc = subprocess.Popen(cmd, env=_env(), stdout=out_f, stderr=err_f, text=True)
+            try:
+                rc = proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+                rc = "timeout"
         wall = time.perf_counter() - t0
-        sys.stdout.write(stdout)
+        stderr = err.read_text(errors="replace")
+        err.unlink()
+        sys.stdout.write(log.read_text(errors="replace"))
         proc_rec = dict(returncode=rc, wall_s=wall, traceback_in_stderr="Traceback" in stderr,
                         stderr_tail=stderr[-4000:])
         if rc != 0 or not f.exists():  # a crash or a hang: the whole group fails
@@ -427,7 +436,7 @@ def cli_checks() -> list:
     np.savetxt(d / "stop.csv", stop, delimiter=",")
     np.savetxt(d / "nan.csv", nan, delimiter=",")
     np.save(d / "f32.npy", W.astype(np.float32))
-    np.save(d / "batch.npy", np.stack([W, start_hold]))
+    np.save(d / "batch.npy", np.stack([W, outside]))
     exe = [sys.executable, "-m", "totgc_jax.cli"]
     K = ["--intervals-per-segment", "4"]
     cases = [
@@ -448,8 +457,8 @@ def cli_checks() -> list:
         ("plan: waypoint 1e-9 rad outside a position limit", ["plan", "--limits", "default.json", "--waypoints",
                                                               "outside.csv", "--out", "x3.npz"] + K, (2,), []),
         ("plan: NaN waypoint", ["plan", "--waypoints", "nan.csv", "--out", "x4.npz"] + K, (2,), []),
-        ("batch: one feasible path, one that cannot rest at its start",
-         ["batch", "--limits", "infeasible_peak.json", "--paths", "batch.npy", "--out", "batch.npz", "--quiet"] + K,
+        ("batch: one feasible path, one with a waypoint outside a position limit",
+         ["batch", "--limits", "default.json", "--paths", "batch.npy", "--out", "batch.npz", "--quiet"] + K,
          (1,), ["batch.npz"]),
     ]
     env = _env()
