@@ -34,7 +34,8 @@ Limit sets (peaks from the URDF unless said; RMS keys "whole" and "2.0" s for ve
 Hostile batches: stops (repeated waypoints, and a path whose waypoints are all the same),
 near-duplicates (consecutive waypoints 1e-7 rad apart), waypoints exactly on a position limit,
 float32 waypoints and limits, a float32 solve, a 30-waypoint path, RMS windows of 60 s (longer than
-the whole motion).
+the whole motion), and float32 waypoints on a position limit with float64 limits (float32 rounds each
+of ur5's limits outwards, so these must end "infeasible", naming the waypoint).
 """
 from __future__ import annotations
 
@@ -64,6 +65,8 @@ GROUP_TIMEOUT_S = 1500
 STATUSES = ("certified", "infeasible", "not_converged", "violates_limits", "misses_waypoints", "inconsistent_knots")
 #: limit sets no trajectory can meet, and the status they must end with
 EXPECT_INFEASIBLE = ("infeasible_peak", "infeasible_rms", "outside")
+#: kinds of path that must end infeasible: float32 rounds every ur5 position limit outwards (by up to 1.7e-7 rad)
+EXPECT_INFEASIBLE_KINDS = ("float32_on_limit",)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -131,6 +134,7 @@ def groups() -> list:
         _g("ur10_12x4", "ur10", 12, 4, 3),
         _g("xarm7_12x6", "xarm7", 12, 6, 1, sets=("default", "B", "tight") + INFEASIBLE),
         _g("ur10_10x10", "ur10", 10, 10, 1, sets=("default", "B") + INFEASIBLE),
+        _g("ur5_3x4_f32_on_limit", "ur5", 3, 4, 8, sets=(), extra=(Batch("default", "float32_on_limit"),)),
         _g("ur5_30x4", "ur5", 30, 4, 2, sets=("default",) + INFEASIBLE[:1], extra=(Batch("default", "stops"),)),
     ]
 
@@ -260,7 +264,7 @@ def make_batch(tg, robot, group: Group, batch: Batch, index: int):
                 P[p, k + 1] = P[p, k]
                 P[p, k + 1, rng.integers(robot.n)] += 1e-7
                 notes[p] = f"waypoints {k}, {k + 1}: one joint 1e-7 rad apart, the others equal"
-    elif batch.kind == "on_limit":
+    elif batch.kind in ("on_limit", "float32_on_limit"):
         lo, hi = np.asarray(lim.position_lower), np.asarray(lim.position_upper)
         for p in range(size):
             ks = [0, N - 1] if p == 0 else rng.choice(N, size=min(N, 1 + p % 3), replace=False)
@@ -275,6 +279,9 @@ def make_batch(tg, robot, group: Group, batch: Batch, index: int):
         lim = dataclasses.replace(lim, **{f: getattr(lim, f).astype(np.float32) for f in
                                          ("position_lower", "position_upper", "velocity_peak",
                                           "acceleration_peak", "torque_peak")})
+    elif batch.kind == "float32_on_limit":  # the limits stay float64: float32 rounds ur5's limits outwards
+        P = P.astype(np.float32)
+        notes = [n + "; waypoints in float32, limits in float64" for n in notes]
     return lim, P, notes
 
 
@@ -549,7 +556,7 @@ def report(argv_cmd: str) -> dict:
                     problems.append(dict(cls="missing reason", **where))
                 if p["nan"]:
                     problems.append(dict(cls="NaN in output", detail=", ".join(p["nan"]), **where))
-                if b["limit_set"] in EXPECT_INFEASIBLE and st != "infeasible":
+                if (b["limit_set"] in EXPECT_INFEASIBLE or b["kind"] in EXPECT_INFEASIBLE_KINDS) and st != "infeasible":
                     problems.append(dict(cls="wrong status (expected infeasible)", **where))
                 if st == "certified" and p.get("recertified") != "certified":
                     problems.append(dict(cls="certified, but the certifier disagrees", detail=p.get("recertified"),
