@@ -507,7 +507,8 @@ def report(argv_cmd: str) -> dict:
     cli = json.loads(cli_file.read_text()) if cli_file.exists() else None
     by_robot, by_set, by_kind = (collections.defaultdict(collections.Counter) for _ in range(3))
     failures, problems, not_certified, exceptions = [], [], [], []
-    total = certified = 0
+    total = certified = solved = repaired = 0
+    max_scale, by_kind_robot = 1.0, collections.defaultdict(collections.Counter)
     group_rows = []
     order = {g.name: i for i, g in enumerate(groups())}
     for gname in sorted(files, key=lambda n: order.get(n, 1e9)):
@@ -546,6 +547,9 @@ def report(argv_cmd: str) -> dict:
                 where = dict(group=gname, robot=g["robot"], waypoints=g["waypoints"], intervals=g["intervals"],
                              limit_set=b["limit_set"], kind=b["kind"], path=i, status=st, reason=p["reason"],
                              note=p.get("note", ""), worst_ratio=p["worst_ratio"], T=p["T"])
+                solved += st != "infeasible"
+                repaired += p["time_scale"] > 1.0
+                max_scale = max(max_scale, p["time_scale"])
                 if st == "certified":
                     certified += 1
                 else:
@@ -575,7 +579,8 @@ def report(argv_cmd: str) -> dict:
     loads = [r["load_average"] for r in group_rows if r.get("load_average")]
     out = dict(command=argv_cmd, date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                commit=_commit(), machine=machine(), load_average_per_group={r["group"]: r["load_average"] for r in group_rows},
-               wall_s=wall, paths=total, certified=certified, groups=len(group_rows),
+               wall_s=wall, paths=total, certified=certified, solved=solved, repaired=repaired,
+               max_time_scale=max_scale, groups=len(group_rows),
                by_robot={k: dict(v) for k, v in sorted(by_robot.items())},
                by_limit_set={k: dict(v) for k, v in by_set.items()},
                by_kind={k: dict(v) for k, v in by_kind.items()},
@@ -610,7 +615,13 @@ def _markdown(out: dict) -> list:
           if loads else "- machine: not recorded",
           f"- wall time: {out['wall_s'] / 60:.1f} min over {out['groups']} groups (one subprocess each, one compile "
           "each) and the command-line checks",
-          "- limit sets, hostile batches and groups: the docstring of `benchmarks/reliability.py`", "",
+          "- limit sets, hostile batches and groups: the docstring of `benchmarks/reliability.py`",
+          f"- {out['solved']} paths reached the solver (the others were found infeasible before it); "
+          f"{out['repaired']} certified after a uniform slow-down (largest factor {out['max_time_scale']:.4f})",
+          "- expected: `certified` for default, A, B, loose, tight, rms_eq_peak and the hostile paths under them; "
+          "`infeasible` with its reason for infeasible_peak, infeasible_rms, outside and float32 waypoints on a "
+          "ur5 position limit; low_whole_rms has no proof of infeasibility (the whole-motion RMS covers only "
+          "the motion), so a failure with its worst ratio is the expected outcome there", "",
           f"**Problems found: {len(out['problems'])}** (exceptions, tracebacks, NaN in an output, a failure without a "
           "reason, a status other than `infeasible` for a set no trajectory can meet, a crash or a hang, a "
           "certified path the certifier rejects on a second look, a command-line case with the wrong exit status, "
