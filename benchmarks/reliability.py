@@ -613,8 +613,8 @@ def _markdown(out: dict) -> list:
           f"- machine: {m['cores']} cores, {m['cpu']}, shared with other jobs (the solver processes ran at nice 15); "
           f"1-min load average at the end of each group: {min(l[0] for l in loads):.1f} to {max(l[0] for l in loads):.1f}"
           if loads else "- machine: not recorded",
-          f"- wall time: {out['wall_s'] / 60:.1f} min over {out['groups']} groups (one subprocess each, one compile "
-          "each) and the command-line checks",
+          f"- wall time: {out['wall_s'] / 60:.1f} min, the sum over {out['groups']} groups (one subprocess and one "
+          "solver compile each, or a compiled solver loaded from the cache) and the command-line checks",
           "- limit sets, hostile batches and groups: the docstring of `benchmarks/reliability.py`",
           f"- {out['solved']} paths reached the solver (the others were found infeasible before it); "
           f"{out['repaired']} certified after a uniform slow-down (largest factor {out['max_time_scale']:.4f})",
