@@ -569,7 +569,7 @@ def report(argv_cmd: str) -> dict:
                                size=g["size"], batches=len(g["batches"]), dtype=g.get("dtype", "float64"),
                                windows=g.get("windows", "2.0"),
                                statuses=dict(gstat), wall_s=proc.get("wall_s"), returncode=proc.get("returncode"),
-                               load_average=data.get("load_average")))
+                               load_average=data.get("load_average"), commit=data.get("commit")))
     if cli is not None:
         for c in cli["cases"]:
             if not c["ok"]:
@@ -632,11 +632,12 @@ def _markdown(out: dict) -> list:
     md += ["", "## Statuses per limit set", ""] + _table(out["by_limit_set"], "limit set")
     md += ["", "## Statuses per kind of path", ""] + _table(out["by_kind"], "kind")
     md += ["", "## Groups", "", "| group | robot | waypoints x intervals | paths per batch | batches | solve dtype | "
-           "window (s) | statuses | wall (s) | load |", "|---|---|---|---:|---:|---|---|---|---:|---|"]
+           "window (s) | statuses | wall (s) | load | commit |", "|---|---|---|---:|---:|---|---|---|---:|---|---|"]
     for r in out["group_rows"]:
         md.append(f"| {r['group']} | {r['robot']} | {r['waypoints']} x {r['intervals']} | {r['size']} | {r['batches']} "
                   f"| {r['dtype']} | {r['windows']} | {r['statuses']} | {r['wall_s']:.0f} | "
-                  f"{', '.join(f'{x:.1f}' for x in r['load_average']) if r['load_average'] else '-'} |")
+                  f"{', '.join(f'{x:.1f}' for x in r['load_average']) if r['load_average'] else '-'} | "
+                  f"{r['commit'] or 'not recorded'} |")
     if out["cli"]:
         md += ["", "## Command line", "", "| case | exit (expected) | files written | traceback | stderr |",
                "|---|---|---|---|---|"]
