@@ -576,7 +576,6 @@ def report(argv_cmd: str) -> dict:
                 problems.append(dict(cls="CLI", detail=f"{c['case']}: exit {c['exit']} (expected {c['expected']}), "
                                      f"written {c['written']}, traceback {c['traceback']}: {c['stderr'][-200:]}"))
     wall = sum(r["wall_s"] or 0 for r in group_rows) + (sum(c["wall_s"] for c in cli["cases"]) if cli else 0)
-    loads = [r["load_average"] for r in group_rows if r.get("load_average")]
     out = dict(command=argv_cmd, date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                commit=_commit(), machine=machine(), load_average_per_group={r["group"]: r["load_average"] for r in group_rows},
                wall_s=wall, paths=total, certified=certified, solved=solved, repaired=repaired,
