@@ -86,7 +86,7 @@ def main(argv=None):
         for k in (0, hessian.COUPLED_ROWS):
             pieces[f"merit_derivatives, {k} coupled rows"] = (
                 lambda x, k=k: hessian.merit_derivatives(layout, x, W, d0, robot, limits, temp, lam, rho, k,
-                                                         hessian.ACTIVE_MARGIN), x)
+                                                         0.03 * temp), x)
         for name, (f, a) in pieces.items():
             run_s, compile_s = timed(f, a)
             out["pieces"][name] = dict(run_s=run_s, compile_s=compile_s)

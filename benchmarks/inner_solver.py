@@ -24,8 +24,7 @@ from planner_vs_ipopt import limit_set, machine, random_paths, versions, write_r
 
 import totgc_jax as tg  # noqa: E402
 
-SOLVERS = {"lbfgs": dict(inner="lbfgs", warm_start=True),
-           "newton": dict(inner="newton", warm_start=False, penalty_width=0.03)}
+SOLVERS = {"lbfgs": dict(inner="lbfgs", warm_start=True), "newton": dict(inner="newton", warm_start=False)}
 
 
 def run(args):
@@ -43,7 +42,7 @@ def run(args):
     out = dict(command=" ".join(sys.argv), versions=versions(), machine=machine(), runs={})
     for name in args.solvers:
         spec = SOLVERS[name]
-        opts = ALMOptions(inner=spec["inner"], penalty_width=spec.get("penalty_width", 0.0))
+        opts = ALMOptions(inner=spec["inner"])
         runs = []
         with jax.enable_x64(True):
             t0 = time.perf_counter()

@@ -19,16 +19,16 @@ def test_newton_minimises_a_nonconvex_function_from_an_indefinite_start():
         assert int(r.iterations) < 40
 
 
-@pytest.mark.parametrize("penalty_width", [0.0, 0.03])
+@pytest.mark.parametrize("penalty_width", [0.0, None])
 def test_alm_with_newton_inner_solves_a_constrained_problem(penalty_width):
     """min x0 + x1 s.t. x0^2 + x1^2 <= 2, x0 >= -5 (inactive): optimum (-1, -1), multiplier 1/2;
-    with the exact merit and with the smoothed one."""
+    with the exact merit and with the smoothed one (the Newton step's default)."""
     with jax.enable_x64(True):
         obj = lambda x: x[0] + x[1]
         cons = lambda x, temp: jnp.stack([x[0] ** 2 + x[1] ** 2 - 2.0, -x[0] - 5.0])
 
         def merit(x, lam, rho, temp, width):
-            p = alm.positive_part(lam + rho * cons(x, temp), rho * width if penalty_width else 0.0)
+            p = alm.positive_part(lam + rho * cons(x, temp), rho * width if penalty_width != 0.0 else 0.0)
             return obj(x) + jnp.sum(p**2 - lam**2) / (2 * rho)
 
         def derivatives(x, lam, rho, temp, width):

@@ -2,9 +2,10 @@
 
 The merit (PHR form, solver/alm.py) of multipliers lam (m,) and penalty rho is
 
-    phi(x) = f(x) + 1/(2 rho) sum_r ( max(0, lam_r + rho g_r(x))^2 - lam_r^2 ).
+    phi(x) = f(x) + 1/(2 rho) sum_r ( p(lam_r + rho g_r(x))^2 - lam_r^2 ),
 
-Its generalised Hessian is built from the problem's structure instead of dense AD:
+p = max(0, .) or its smooth version (alm.positive_part). Its (generalised) Hessian is built from the
+problem's structure instead of dense AD:
 
 - *The node states are segment-local.* The positions, velocities and accelerations P (M, 9, 3n)
   at the nodes of segment i depend only on that segment's variables xi_i (nlp.segment_variables,
@@ -20,14 +21,14 @@ Its generalised Hessian is built from the problem's structure instead of dense A
 - *The curvature of the state map* (P is nonlinear in the durations only) weighted by the
   merit's gradient in P: one small Hessian per segment.
 - *The coupled rows* (whole-motion and window RMS) add the Gauss-Newton term
-  rho sum_{r in A} grad g_r grad g_r^T of the active ones (lam_r + rho g_r > 0): the ``coupled_rows``
+  sum_r a_r grad g_r grad g_r^T (a_r the merit's second derivative in g_r): the ``coupled_rows``
   largest, their gradients by one reverse pass each through that row alone (constraints.rms_row),
   chained through the node Jacobians of the torque.
 
 - *The RMS rows' curvature in the durations* (the window edges and the cells' lengths move with
   them), multiplier-weighted: N tangents of their gradient.
 
-Left out: the Gauss-Newton term of active coupled rows beyond the ``coupled_rows`` largest, and
+Left out: the Gauss-Newton term of coupled rows beyond the ``coupled_rows`` largest, and
 the vertex rows' second derivatives in the interval lengths.
 """
 from __future__ import annotations
@@ -40,12 +41,8 @@ from ..solver import alm
 from . import constraints as C
 from . import nlp
 
-#: active coupled (RMS) rows whose Gauss-Newton term enters the Hessian, the largest lam + rho g first
+#: coupled (RMS) rows whose Gauss-Newton term enters the Hessian, the largest lam + rho g first
 COUPLED_ROWS = 64
-#: rows within this (scaled) distance of their bound count as active in the Gauss-Newton terms: without it
-#: the model misses the rows that a step activates (on a 6-waypoint set-B ur5 path, a step of norm 2e-3
-#: predicted a decrease of 5e-5 and the merit rose by 1.6e-3; with 0.01 the ratio was 1.1-1.2)
-ACTIVE_MARGIN = 0.01
 
 
 def _exact(width) -> bool:
@@ -57,24 +54,20 @@ def _phr(lam, rho, g, width):
     return jnp.sum(alm.positive_part(lam + rho * g, 0.0 if _exact(width) else rho * width) ** 2) / (2.0 * rho)
 
 
-def _weights(t, rho, width, margin):
+def _weights(t, rho, width):
     """First and second derivative of p(t)^2 / (2 rho) in g (t = lam + rho g, p = alm.positive_part of
     width rho ``width``): the multiplier and the curvature."""
     if _exact(width):
-        return jnp.maximum(0.0, t), rho * (t > -rho * margin)
+        return jnp.maximum(0.0, t), rho * (t > 0)
     w = rho * width
     p, sig = alm.positive_part(t, w), jax.nn.sigmoid(t / w)
     return p * sig, rho * (sig**2 + p * sig * (1.0 - sig) / w)
 
 
 def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, lam, rho, coupled_rows: int,
-                      margin: float = 0.0, width: float = 0.0):
-    """Value, gradient (size,) and generalised Hessian (size, size) of the PHR merit at x.
-
-    ``margin`` > 0 counts a row as active in the Gauss-Newton terms already when
-    lam + rho g > -rho margin (g within ``margin`` of its bound), not only when > 0: the rows
-    that the next step is about to activate then shape it.
-    """
+                      width=0.0):
+    """Value, gradient (size,) and Hessian (size, size) of the merit at x, max(0, .) smoothed over
+    ``width`` (in g, alm.positive_part; the number 0: the PHR merit and its generalised Hessian)."""
     n, grid = layout.n, layout.grid
     m, N = grid.m, grid.N
     dt = x.dtype
@@ -111,7 +104,7 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
     qd2, tau2 = P[..., n:2 * n] ** 2, tau**2
     if rms:
         g_rms, rms_vjp = jax.vjp(rms_rows, qd2, tau2, dur)
-        mu_rms, a_rms = _weights(lam_rms + rho * g_rms, rho, width, margin)
+        mu_rms, a_rms = _weights(lam_rms + rho * g_rms, rho, width)
         c_qd, c_tau, _ = rms_vjp(mu_rms)  # d(mu . g_rms)/d(x^2) at the nodes (M, 9, n)
     else:
         c_qd = c_tau = jnp.zeros((grid.M, 9, n), dt)
@@ -123,7 +116,7 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
 
     g_peak = peaks(P)
     t_peak = lam_peak + rho * g_peak
-    mu_peak, a_peak = _weights(t_peak, rho, width, margin)
+    mu_peak, a_peak = _weights(t_peak, rho, width)
 
     def local(P):  # the node-separable part of the merit's second-order model, h fixed
         g = peaks(P)
@@ -173,7 +166,7 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
         s_dir = jnp.zeros((N, size + 1), dt).at[jnp.arange(N), idx[:, 0]].set(Jdur[:, 0])  # d dur_i / dx
         cross = to_variables(x_qd2, x_tau2, jnp.zeros_like(x_dur))
         H = H + s_dir.T @ cross + cross.T @ s_dir + s_dir.T @ x_dur @ s_dir
-        if coupled_rows > 0:  # Gauss-Newton term of the active coupled rows with the largest lam + rho g
+        if coupled_rows > 0:  # Gauss-Newton term of the coupled rows with the largest lam + rho g
             t = lam_rms + rho * g_rms
             k = min(coupled_rows, t.shape[0])
             _, rows = jax.lax.top_k(t, k)

@@ -5,12 +5,14 @@ Powell-Hestenes-Rockafellar form: the inner problem minimises
     f(x) + 1/(2 rho) * sum( max(0, lam + rho g(x))^2 - lam^2 )
 
 then ``lam <- max(0, lam + rho g)``; rho grows when the violation did not fall
-by ``rho_trigger``. ``g`` also receives a smoothing temperature, annealed per outer
+by ``rho_trigger``. With ``penalty_width`` > 0 (the Newton step's default) max(0, .) is replaced
+by a smooth version of it, in the merit and in the multiplier update, so that the merit is twice
+differentiable. ``g`` also receives a smoothing temperature, annealed per outer
 iteration, so that surrogate constraints sharpen as the solve converges.
 """
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -61,9 +63,11 @@ class ALMOptions(NamedTuple):
     temperature0: float = 0.3
     temperature_decay: float = 0.5
     temperature_min: float = 1e-3
-    # the merit's max(0, lam + rho g) smoothed over a width of penalty_width x temperature in g (0: exact):
-    # the merit is then twice differentiable, as the Newton step needs
-    penalty_width: float = 0.0
+    # max(0, lam + rho g) in the merit smoothed over penalty_width x temperature in g (0: exact; None: 0.03
+    # for the Newton step, whose model needs a twice-differentiable merit, 0 for L-BFGS). On 6 ur5 paths
+    # (benchmarks/results/inner_solver_*.md) 0.03 took 144 and 490 Newton steps where counting the rows
+    # within 1% of their bound as active took 343 and 754
+    penalty_width: Optional[float] = None
     keep_memory: bool = True  # carry the L-BFGS curvature pairs from one outer iteration to the next
     # L-BFGS curvature pairs: on 6 set-B paths 20 instead of 10 took 10% fewer evaluations and gave
     # T 0.02-3.4% shorter (benchmarks/results/solver_options.md); 40 gave 0.02-0.15% shorter T
@@ -92,6 +96,7 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
     if opts.inner not in ("lbfgs", "newton"):
         raise ValueError(f"ALMOptions.inner must be 'lbfgs' or 'newton', got {opts.inner!r}")
     dt = x0.dtype
+    smoothing = opts.penalty_width if opts.penalty_width is not None else (0.03 if opts.inner == "newton" else 0.0)
     m = jax.eval_shape(constraints, x0, jnp.asarray(opts.temperature0, dt)).shape[0]
 
     def temperature(k):
@@ -101,8 +106,8 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
         # inner_state: what the inner step carries between outer iterations (L-BFGS curvature pairs, or the Newton shift)
         x, lam, rho, viol_prev, f_prev, done, k, n_inner, _, inner_state = carry
         temp = temperature(k)
-        width = opts.penalty_width * temp if opts.penalty_width else 0.0
-        w_t = rho * width if opts.penalty_width else 0.0  # the same width in units of lam + rho g
+        width = smoothing * temp if smoothing else 0.0
+        w_t = rho * width if smoothing else 0.0  # the same width in units of lam + rho g
 
         def lagrangian(z):
             g = constraints(z, temp)
