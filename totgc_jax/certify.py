@@ -8,12 +8,15 @@ uses Simpson's rule on consecutive sample pairs.
 from __future__ import annotations
 
 import dataclasses
+from typing import Optional
 
 import numpy as np
 
 from .limits import WHOLE, Limits
 from .robot import Robot
-from .trajectory import Samples, Trajectory, inverse_dynamics64
+from .robot import payload as _payload
+from .robot.dynamics import point_velocity64
+from .trajectory import Samples, Trajectory
 
 #: a certified trajectory stays within this multiple of every limit
 TOLERANCE = 1.001
@@ -31,8 +34,9 @@ def _interval_samples(robot: Robot, trajectory: Trajectory, substeps: int) -> Sa
         raise ValueError(f"substeps must be even and >= 16, got {substeps}")
     frac = np.arange(substeps + 1) / substeps
     s = trajectory.dt[:, None, None] * frac[None, :, None]  # (M, S+1, 1) local time
-    q, qd, qdd = trajectory.local(np.arange(trajectory.M)[:, None], s)
-    return Samples(trajectory.t[:-1, None] + s[..., 0], q, qd, qdd, inverse_dynamics64(robot, q, qd, qdd))
+    k = np.arange(trajectory.M)[:, None]
+    q, qd, qdd = trajectory.local(k, s)
+    return Samples(trajectory.t[:-1, None] + s[..., 0], q, qd, qdd, trajectory.torques(robot, k, q, qd, qdd))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,7 +97,9 @@ def _cumulative(robot: Robot, trajectory: Trajectory, samples: Samples, kind: st
     if kind == "velocity":
         x, rest = samples.qd, np.zeros((2, trajectory.n))
     elif kind == "torque":
-        x, rest = samples.tau, inverse_dynamics64(robot, W[[0, -1]], 0.0, 0.0)  # gravity torque
+        # gravity torque at the start and end pose, holding the first and the last segment's payload
+        zero = np.zeros((2, trajectory.n))
+        x, rest = samples.tau, trajectory.torques(robot, np.array([0, trajectory.M - 1]), W[[0, -1]], zero, zero)
     else:
         raise ValueError(f"kind must be 'velocity' or 'torque', got {kind!r}")
     return _Cumulative.simpson(trajectory.t, x, rest[0], rest[1])
@@ -120,8 +126,9 @@ class Certificate:
     status: "certified", "inconsistent_knots", "misses_waypoints" or "violates_limits"
     (the first that applies, in this order). ratios: per-joint worst value / limit (n,)
     per constraint ("position", "velocity", "acceleration", "torque", "velocity rms whole",
-    "torque rms 2.0s", ...). worst / worst_ratio: the constraint and joint with the largest
-    ratio (reported whatever the status). waypoint_error: worst waypoint miss (rad) or
+    "torque rms 2.0s", ...). tool_speed: with a tool-speed limit, the worst speed of its point over
+    its (segment's) peak, else None. worst / worst_ratio: the constraint and joint (or "tool speed")
+    with the largest ratio (reported whatever the status). waypoint_error: worst waypoint miss (rad) or
     start/end speed (rad/s); knot_error: worst recursion mismatch relative to the motion.
     """
 
@@ -133,6 +140,7 @@ class Certificate:
     waypoint_error: float
     knot_error: float
     joint_names: tuple[str, ...]
+    tool_speed: Optional[float] = None
 
     def __str__(self) -> str:
         lines = [
@@ -145,6 +153,8 @@ class Certificate:
         lines.append(" " * width + "  " + "  ".join(name.rjust(c) for name, c in zip(self.joint_names, cols)))
         for key, r in self.ratios.items():
             lines.append(key.ljust(width) + "  " + "  ".join(f"{v:.4f}".rjust(c) for v, c in zip(r, cols)))
+        if self.tool_speed is not None:
+            lines.append(f"tool speed (one value, the point on its frame): {self.tool_speed:.4f}")
         return "\n".join(lines)
 
 
@@ -199,7 +209,20 @@ def _rms_ratios(robot: Robot, limits: Limits, trajectory: Trajectory, samples: S
     return ratios
 
 
-def certify(robot: Robot, limits: Limits, W, trajectory: Trajectory, substeps: int = 16) -> Certificate:
+def _tool_speed_ratio(robot: Robot, limits: Limits, trajectory: Trajectory, samples: Samples) -> Optional[float]:
+    """Worst |v| / peak of the tool-speed limit's point over the samples (each interval against its
+    segment's peak), or None without that limit."""
+    ts = limits.tool_speed
+    if ts is None:
+        return None
+    ts.check_segments(trajectory.N)
+    v = point_velocity64(robot, samples.q, samples.qd, ts.frame_name(robot), ts.point)  # (M, S+1, 3)
+    peak = ts.segment_peaks(trajectory.N)[_payload.interval_segments(trajectory.waypoint_index, trajectory.M)]
+    return float(np.max(np.linalg.norm(v, axis=-1) / peak[:, None]))
+
+
+def certify(robot: Robot, limits: Limits, W, trajectory: Trajectory, substeps: int = 16,
+            payload=None) -> Certificate:
     """Certify ``trajectory`` against ``limits`` and the waypoints, in float64 (docs/certification.md).
 
     The executed motion is re-evaluated from its knots at ``substeps + 1`` points per
@@ -214,6 +237,9 @@ def certify(robot: Robot, limits: Limits, W, trajectory: Trajectory, substeps: i
         W: (N+1, n) waypoints, rad.
         trajectory: the `Trajectory` to check.
         substeps: samples per interval minus one, even and >= 16.
+        payload: the payload of every segment (as for `tg.plan`) to check the motion with; default
+            (None) the trajectory's own (``trajectory.payload``, recorded by the planner and in its
+            files); ``()`` checks it as carrying nothing.
 
     Returns:
         A `Certificate`: status, the worst constraint and its ratio, every ratio per joint.
@@ -222,6 +248,12 @@ def certify(robot: Robot, limits: Limits, W, trajectory: Trajectory, substeps: i
         ValueError: if the arrays do not fit together (joint counts, non-increasing knot times).
     """
     W = np.asarray(W, dtype=np.float64)
+    robot = _payload.base_robot(robot)
+    if payload is not None:
+        trajectory = dataclasses.replace(trajectory, payload=_payload.segment_payloads(payload or None, trajectory.N))
+        for p in trajectory.payload:
+            if p is not None:
+                p.validate(robot)
     if W.ndim != 2 or W.shape[1] != trajectory.n or trajectory.n != robot.n:
         raise ValueError(f"waypoints {W.shape}, trajectory ({trajectory.n} joints) and robot ({robot.n}) do not match")
     if trajectory.M < 1 or not np.all(trajectory.dt > 0):
@@ -230,6 +262,10 @@ def certify(robot: Robot, limits: Limits, W, trajectory: Trajectory, substeps: i
     ratios = {**_peak_ratios(limits, trajectory, samples), **_rms_ratios(robot, limits, trajectory, samples, W)}
     key, joint = max(((k, int(np.argmax(r))) for k, r in ratios.items()), key=lambda kj: ratios[kj[0]][kj[1]])
     worst_ratio = float(ratios[key][joint])
+    worst = f"{key}, joint {robot.joint_names[joint]}"
+    tool = _tool_speed_ratio(robot, limits, trajectory, samples)
+    if tool is not None and tool > worst_ratio:
+        worst, worst_ratio = f"tool speed of {limits.tool_speed.frame_name(robot)}", tool
     waypoint_error, knot_error = _waypoint_error(trajectory, W), _knot_error(trajectory)
     if not knot_error <= KNOT_TOLERANCE:
         status = "inconsistent_knots"
@@ -242,10 +278,11 @@ def certify(robot: Robot, limits: Limits, W, trajectory: Trajectory, substeps: i
     return Certificate(
         certified=status == "certified",
         status=status,
-        worst=f"{key}, joint {robot.joint_names[joint]}",
+        worst=worst,
         worst_ratio=worst_ratio,
         ratios=ratios,
         waypoint_error=waypoint_error,
         knot_error=knot_error,
         joint_names=robot.joint_names,
+        tool_speed=tool,
     )

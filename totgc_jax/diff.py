@@ -81,7 +81,7 @@ from jax import lax
 from .limits import Limits
 from .problem import nlp
 from .problem.grid import Grid
-from .robot.dynamics import inverse_dynamics
+from .robot import payload as _payload
 from .robot.model import Robot
 from .solver import alm
 
@@ -146,7 +146,7 @@ def _outputs(layout, x, W, d0, limits, robot):
     """Knot times t (M+1,), q, qd (M+1, n), qdd (M, n), tau at the left end of each interval (M, n)."""
     h, u, q, qd = nlp.motion(layout, _fixed(layout, x, W, d0, limits), W, d0, limits)
     t = jnp.concatenate([jnp.zeros(1, h.dtype), jnp.cumsum(h)])
-    tau = inverse_dynamics(robot, q[:-1], qd[:-1], u)
+    tau = _payload.torques(robot, q[:-1], qd[:-1], u)
     return t, q, qd, u, tau
 
 
@@ -680,7 +680,8 @@ def _prepare(robot: Robot, limits: Limits, W, intervals_per_segment):
 
 
 def plan(robot: Robot, limits: Limits, W, intervals_per_segment: Union[int, Sequence[int]] = 10, *,
-         warm_start: Union[bool, str] = True, options: alm.ALMOptions = alm.ALMOptions(), dtype=jnp.float64) -> DiffPlan:
+         warm_start: Union[bool, str] = True, options: alm.ALMOptions = alm.ALMOptions(), dtype=jnp.float64,
+         payload=None) -> DiffPlan:
     """Differentiable solve of one path (N+1, n) or a batch (B, N+1, n): a :class:`DiffPlan`.
 
     ``totgc_jax.plan`` calls this when W, a limit value or a robot parameter is a JAX tracer.
@@ -692,11 +693,15 @@ def plan(robot: Robot, limits: Limits, W, intervals_per_segment: Union[int, Sequ
     ``jax.grad`` with x64 off W is float32: the solve, its KKT point and the trajectory's KKT system
     run in float64 and the results are cast to float32). Where the solve is itself traced (under
     ``jit``, or ``vmap`` over a limit) it runs in W's dtype. ``tg.plan``'s ``chunk_size`` and
-    ``progress`` do not apply here.
+    ``progress`` do not apply here. ``payload`` (one per segment, as for ``tg.plan``) is
+    differentiable too: its masses, centres of mass and inertias are robot parameters.
     """
     from . import planner  # planner dispatches to this module: import at call time
 
     planner.check_warm_start(warm_start)
+    robot = _payload.load(robot, payload, np.shape(W)[-2] - 1)
+    if limits.tool_speed is not None and not is_traced(limits):
+        limits.tool_speed.check_segments(np.shape(W)[-2] - 1)
     Wb, single, grid = _prepare(robot, limits, W, intervals_per_segment)
     layout = nlp.Layout(grid, robot.n)
     wrt_robot = is_traced(robot)
@@ -706,10 +711,11 @@ def plan(robot: Robot, limits: Limits, W, intervals_per_segment: Union[int, Sequ
 
 
 def optimal_time(robot: Robot, limits: Limits, W, intervals_per_segment=10, *, warm_start: Union[bool, str] = True,
-                 options: alm.ALMOptions = alm.ALMOptions(), dtype=jnp.float64):
+                 options: alm.ALMOptions = alm.ALMOptions(), dtype=jnp.float64, payload=None):
     """T* (s) of path W (N+1, n) -> scalar, or a batch (B, N+1, n) -> (B,); differentiable (NaN
     gradient where the solve is not certified, see :func:`plan` and ``DiffPlan.status``)."""
-    return plan(robot, limits, W, intervals_per_segment, warm_start=warm_start, options=options, dtype=dtype).T
+    return plan(robot, limits, W, intervals_per_segment, warm_start=warm_start, options=options, dtype=dtype,
+                payload=payload).T
 
 
 class DiffSolution(NamedTuple):
@@ -728,9 +734,10 @@ class DiffSolution(NamedTuple):
 
 def solve_differentiable(robot: Robot, limits: Limits, W, intervals_per_segment=10, *, free: str = "nan",
                          warm_start: Union[bool, str] = True, options: alm.ALMOptions = alm.ALMOptions(),
-                         dtype=jnp.float64) -> DiffSolution:
+                         dtype=jnp.float64, payload=None) -> DiffSolution:
     """T* and the knot trajectory (t, q, qd, qdd, tau), all differentiable, with the status per path."""
-    p = plan(robot, limits, W, intervals_per_segment, warm_start=warm_start, options=options, dtype=dtype)
+    p = plan(robot, limits, W, intervals_per_segment, warm_start=warm_start, options=options, dtype=dtype,
+             payload=payload)
     tr = p.get_trajectory(free)
     diag = jax.tree_util.tree_map(p._pick, p.diagnostics)
     return DiffSolution(p.T, tr.t, tr.q, tr.qd, tr.qdd, tr.tau, p.status, p.converged, diag)

@@ -22,6 +22,7 @@ import numpy as np
 
 from .robot.dynamics import inverse_dynamics64
 from .robot.model import Robot
+from .robot.payload import base_robot
 
 WHOLE = "whole"
 #: acceleration peak used by `Limits.default`, rad/s^2
@@ -118,6 +119,100 @@ def _expect_keys(obj, name: str, required: tuple, optional: tuple = ()) -> None:
         raise LimitsError(f"unknown key(s) {', '.join(map(repr, unknown))} in {name}; allowed: {allowed}")
 
 
+def _tool_peak(x):
+    """A tool-speed peak as given: a number, or one per segment with None (JSON null) for an unlimited
+    segment (inf); NumPy and JAX arrays and tracers pass through."""
+    if isinstance(x, (list, tuple)):
+        if any(isinstance(v, (str, bool)) for v in x):
+            raise LimitsError(f"tool speed peak must be numbers (m/s) or null, got {x!r:.60}")
+        return _vector([math.inf if v is None else v for v in x], "tool speed peak")
+    if isinstance(x, (str, bool)) or x is None:
+        raise LimitsError(f"tool speed peak must be a number in m/s or one per segment, got {x!r:.60}")
+    if isinstance(x, (int, float)):
+        return np.float64(x)
+    return _as_float_array(x, "tool speed peak")
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True, eq=False)
+class ToolSpeed:
+    """A Cartesian speed limit ``|v(point)| <= peak`` for a point fixed on a frame of the robot.
+
+    Attributes:
+        peak: m/s, one number for the whole path or one per segment (inf, or null in JSON, for a
+            segment without the limit: only the segments inside a shared zone are slowed).
+        point: (3,) m, the point in the frame's axes (default its origin).
+        frame: a frame name of the URDF; None: the tool frame (the URDF's last frame, ``tool0`` on
+            the UR arms).
+
+    The speed is that of the point in the base frame (collaborative speed and separation
+    monitoring bounds it, e.g. 0.25 m/s near people). A JAX pytree (``peak`` and ``point`` are leaves).
+    """
+
+    peak: object
+    point: object = (0.0, 0.0, 0.0)
+    frame: Optional[str] = dataclasses.field(default=None, metadata=dict(static=True))
+
+    def __post_init__(self):
+        object.__setattr__(self, "peak", _tool_peak(self.peak))
+        object.__setattr__(self, "point", _as_float_array(self.point, "tool speed point"))
+
+    def frame_name(self, robot: Robot) -> str:
+        return robot.tool_frame if self.frame is None else self.frame
+
+    def validate(self, robot: Optional[Robot] = None) -> None:
+        """Raise `LimitsError` unless the peak is > 0 (a number or one per segment), the point finite
+        (3,), and (with ``robot``) the frame one of the robot's."""
+        peak = _vector(self.peak, "tool speed peak")
+        if peak.ndim > 1 or peak.size == 0:
+            raise LimitsError(f"tool speed peak must be a number or one per segment, got shape {peak.shape}")
+        if np.any(np.isnan(peak)) or np.any(peak <= 0.0):
+            raise LimitsError(f"tool speed peak must be > 0 m/s (null: no limit on a segment), got {peak.tolist()}")
+        if np.all(np.isinf(peak)):
+            raise LimitsError("tool speed peak is unlimited on every segment: drop the tool_speed entry instead")
+        point = _vector(self.point, "tool speed point")
+        if point.shape != (3,) or not np.all(np.isfinite(point)):
+            raise LimitsError(f"tool speed point must be 3 finite numbers (m, in the frame), got {point.tolist()}")
+        if self.frame is not None and not isinstance(self.frame, str):
+            raise LimitsError(f"tool speed frame must be a frame name, got {self.frame!r}")
+        if robot is not None:
+            name = self.frame_name(robot)
+            if name not in robot.frame_names:
+                raise LimitsError(f"tool speed frame {name!r} is not a frame of robot {robot.name!r} "
+                                  f"(frames: {', '.join(robot.frame_names)})")
+
+    def check_segments(self, N: int) -> None:
+        """Raise `LimitsError` unless the peak is one number or one per segment of a path of N segments."""
+        peak = np.shape(self.peak)
+        if peak not in ((), (N,)):
+            raise LimitsError(f"tool speed peak has {peak[0]} values but the path has {N} segments "
+                              "(give one number, or one per segment)")
+
+    def segment_peaks(self, N: int, xp=np, dtype=np.float64):
+        """The peak of every segment (N,), m/s (inf where unlimited)."""
+        return xp.broadcast_to(xp.asarray(self.peak, dtype), (N,))
+
+    def to_dict(self) -> dict:
+        peak = np.asarray(self.peak, dtype=np.float64)
+        out = {"peak": float(peak) if peak.ndim == 0 else [None if np.isinf(v) else float(v) for v in peak],
+               "point": np.asarray(self.point, dtype=np.float64).tolist()}
+        if self.frame is not None:
+            out["frame"] = self.frame
+        return out
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> "ToolSpeed":
+        if isinstance(d, Mapping) and "peak" not in d:
+            raise LimitsError("tool_speed needs a 'peak' (m/s: one number, or one per segment)")
+        _expect_keys(d, "tool_speed", ("peak",), ("point", "frame"))
+        point = d.get("point", [0.0, 0.0, 0.0])
+        if isinstance(point, (str, bool)) or (isinstance(point, list) and any(isinstance(v, (str, bool)) for v in point)):
+            raise LimitsError(f"tool speed point must be 3 numbers (m, in the frame), got {point!r:.60}")
+        t = cls(peak=d["peak"], point=point, frame=d.get("frame"))
+        t.validate()
+        return t
+
+
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True, eq=False)
 class Limits:
@@ -137,6 +232,7 @@ class Limits:
         velocity_rms: dict from ``"whole"`` or a window length in s (canonical decimal
             string, e.g. ``"2.0"``) to an (n,) RMS limit in rad/s; may be empty.
         torque_rms: the same for torque, N m.
+        tool_speed: an optional `ToolSpeed`, ``|v| <= peak`` (m/s) for a point on a frame.
 
     A JAX pytree: the arrays are leaves (``jax.grad`` with respect to limit values works),
     the RMS keys are structure.
@@ -149,6 +245,7 @@ class Limits:
     torque_peak: np.ndarray  # (n,) N m
     velocity_rms: dict  # {"whole": (n,), "2.0": (n,), ...}
     torque_rms: dict  # same
+    tool_speed: Optional[ToolSpeed] = None  # Cartesian speed limit of a point on a frame
 
     def __post_init__(self):
         for f in ("position_lower", "position_upper", "velocity_peak", "acceleration_peak", "torque_peak"):
@@ -212,8 +309,10 @@ class Limits:
         """Raise `LimitsError` naming the first problem; nothing is clipped.
 
         Checks: one value per joint everywhere (and ``robot.n`` joints if given), finite
-        values, positive peaks and RMS limits, ``lower < upper``, RMS limits <= their peak.
+        values, positive peaks and RMS limits, ``lower < upper``, RMS limits <= their peak, and the
+        tool-speed limit (`ToolSpeed.validate`: its frame one of the robot's).
         """
+        robot = None if robot is None else base_robot(robot)
         entries = [(label, _vector(a, label)) for label, a in self._entries()]
         for label, a in entries:
             if a.ndim != 1:
@@ -232,6 +331,10 @@ class Limits:
             bad = np.flatnonzero(a <= 0.0)
             if bad.size:
                 raise LimitsError(f"{label} of {_joint(bad[0], robot)} is {a[bad[0]]}: it must be > 0")
+        if self.tool_speed is not None:
+            if not isinstance(self.tool_speed, ToolSpeed):
+                raise LimitsError(f"tool_speed must be a ToolSpeed, got {type(self.tool_speed).__name__}")
+            self.tool_speed.validate(robot)
         lower, upper = entries[0][1], entries[1][1]
         bad = np.flatnonzero(lower >= upper)
         if bad.size:
@@ -289,7 +392,7 @@ class Limits:
     @classmethod
     def from_dict(cls, d: Mapping) -> Limits:
         """Limits from the JSON object of docs/limits.md (validated, without a robot)."""
-        _expect_keys(d, "limits", ("position", "velocity", "acceleration", "torque"))
+        _expect_keys(d, "limits", ("position", "velocity", "acceleration", "torque"), ("tool_speed",))
         pos, vel, acc, tor = d["position"], d["velocity"], d["acceleration"], d["torque"]
         _expect_keys(pos, "position", ("lower", "upper"))
         _expect_keys(vel, "velocity", ("peak",), ("rms",))
@@ -307,6 +410,7 @@ class Limits:
             torque_peak=_numbers(tor["peak"], "torque peak"),
             velocity_rms=rms["velocity"],
             torque_rms=rms["torque"],
+            tool_speed=ToolSpeed.from_dict(d["tool_speed"]) if "tool_speed" in d else None,
         )
         limits.validate()
         return limits
@@ -326,6 +430,8 @@ class Limits:
         for kind in _KINDS:
             if self._rms(kind):
                 out[kind]["rms"] = {k: floats(a) for k, a in self._rms(kind).items()}
+        if self.tool_speed is not None:
+            out["tool_speed"] = self.tool_speed.to_dict()
         return out
 
     @classmethod

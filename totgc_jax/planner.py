@@ -23,6 +23,7 @@ from .certify import Certificate, certify
 from .limits import Limits, LimitsError, check_positions, check_rest_feasible
 from .problem import hessian, nlp
 from .problem.grid import Grid
+from .robot import payload as _payload
 from .robot.model import Robot
 from .solver import alm
 from .trajectory import Trajectory
@@ -117,16 +118,26 @@ def _validate_waypoints(robot: Robot, W) -> np.ndarray:
     return W
 
 
-def infeasibility(robot: Robot, limits: Limits, W) -> str:
+def infeasibility(robot, limits: Limits, W) -> str:
     """Why no trajectory can meet ``limits`` on path W (N+1, n), or '' when none is found.
 
     Necessary conditions only: every waypoint inside the position limits, and the
     robot able to rest at the start and end pose (gravity torque within the torque
-    peak and every torque RMS window, which the rest before 0 and after T fills).
+    peak and every torque RMS window, which the rest before 0 and after T fills), holding
+    the payload of the first and of the last segment when ``robot`` carries payloads.
     """
+    base = _payload.base_robot(robot)
     try:
-        check_positions(limits, W, robot)
-        check_rest_feasible(robot, limits, np.stack([W[0], W[-1]]))
+        check_positions(limits, W, base)
+        if isinstance(robot, _payload.LoadedRobot):
+            for label, k, pose in (("start", 0, W[0]), ("end", robot.N - 1, W[-1])):
+                try:
+                    check_rest_feasible(_payload._concrete(robot.segment_robot(k)), limits, pose)
+                except LimitsError as e:
+                    held = "with its payload" if robot.payloads[k] is not None else "empty"
+                    raise LimitsError(str(e).replace("at pose 0", f"at the {label} pose ({held})")) from None
+        else:
+            check_rest_feasible(robot, limits, np.stack([W[0], W[-1]]))
     except LimitsError as e:
         return str(e)
     return ""
@@ -281,12 +292,14 @@ def plan_chunks(
     dtype=jnp.float64,
     options: alm.ALMOptions = alm.ALMOptions(),
     progress: bool = False,
+    payload=None,
 ) -> Iterator[Tuple[np.ndarray, PlanResult]]:
     """Plan a batch W (B, N+1, n) in chunks of ``chunk_size`` paths; yields (indices, PlanResult) per chunk.
 
     Every chunk is solved with the same batch shape (the last one padded), so the
     solve compiles once; memory stays bounded by one chunk whatever B is (W may be
-    a memory-mapped array). ``progress`` shows a tqdm bar over the paths.
+    a memory-mapped array). ``progress`` shows a tqdm bar over the paths. ``payload``: as for
+    :func:`plan`, the same for every path.
     """
     limits.validate(robot)
     check_warm_start(warm_start)
@@ -297,6 +310,9 @@ def plan_chunks(
     B = W.shape[0]
     size = min(chunk_size, B)
     grid = Grid.make(intervals_per_segment, W.shape[1] - 1)
+    robot = _payload.load(robot, payload, grid.N)
+    if limits.tool_speed is not None:
+        limits.tool_speed.check_segments(grid.N)
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -331,6 +347,7 @@ def plan(
     options: alm.ALMOptions = alm.ALMOptions(),
     chunk_size: Optional[int] = None,
     progress: bool = False,
+    payload=None,
 ) -> Union[PathResult, PlanResult]:
     """Time-optimal trajectory through waypoints W under every limit of ``limits``.
 
@@ -345,9 +362,16 @@ def plan(
     several local devices each chunk is sharded over them. Raises ValueError on
     malformed input; limits no trajectory can meet give status "infeasible" with
     the reason.
+
+    payload: what the arm carries, one entry per segment (segment i runs from W[i-1] to W[i]):
+    a list of N `Payload` or None (a package picked at waypoint k and placed at waypoint j rides on
+    segments k+1..j), or one `Payload` for every segment; default none. Every torque limit, the
+    rest at the start and end pose (holding the first and the last segment's payload), the
+    certificate and the trajectory (``trajectory.payload``) carry it.
     """
-    if _diff.is_traced(robot, limits, W):  # under jax.grad / jit / vmap: implicit differentiation (diff.py)
-        return _diff.plan(robot, limits, W, intervals_per_segment, warm_start=warm_start, options=options, dtype=dtype)
+    if _diff.is_traced(robot, limits, W, payload):  # under jax.grad / jit / vmap: implicit differentiation (diff.py)
+        return _diff.plan(robot, limits, W, intervals_per_segment, warm_start=warm_start, options=options, dtype=dtype,
+                          payload=payload)
     limits.validate(robot)
     W = _validate_waypoints(robot, W)
     single = W.ndim == 2
@@ -355,6 +379,6 @@ def plan(
     size = Wb.shape[0] if chunk_size is None else chunk_size
     results = []
     for _, chunk in plan_chunks(robot, limits, Wb, intervals_per_segment, chunk_size=size, warm_start=warm_start,
-                                dtype=dtype, options=options, progress=progress):
+                                dtype=dtype, options=options, progress=progress, payload=payload):
         results.extend(chunk.paths)
     return results[0] if single else PlanResult(tuple(results))

@@ -30,7 +30,7 @@ import numpy as np
 from .certify import TOLERANCE, Certificate, certify
 from .limits import WHOLE, Limits
 from .robot import Robot
-from .trajectory import Samples, Trajectory, inverse_dynamics64
+from .trajectory import Samples, Trajectory
 
 #: samples per interval minus one (as the certifier's default)
 SUBSTEPS = 16
@@ -71,8 +71,9 @@ def interval_samples(robot: Robot, trajectory: Trajectory, substeps: int = SUBST
     """The motion at substeps+1 equally spaced points of every interval: arrays (M, substeps+1, n)."""
     frac = np.arange(substeps + 1) / substeps
     s = trajectory.dt[:, None, None] * frac[None, :, None]
-    q, qd, qdd = trajectory.local(np.arange(trajectory.M)[:, None], s)
-    return Samples(trajectory.t[:-1, None] + s[..., 0], q, qd, qdd, inverse_dynamics64(robot, q, qd, qdd))
+    k = np.arange(trajectory.M)[:, None]
+    q, qd, qdd = trajectory.local(k, s)
+    return Samples(trajectory.t[:-1, None] + s[..., 0], q, qd, qdd, trajectory.torques(robot, k, q, qd, qdd))
 
 
 def _simpson(trajectory: Trajectory, f: np.ndarray) -> np.ndarray:

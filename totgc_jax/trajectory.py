@@ -16,6 +16,7 @@ from typing import Optional, Union
 import numpy as np
 
 from .robot import Robot
+from .robot import payload as _payload
 from .robot.dynamics import inverse_dynamics64
 
 _ARRAYS = ("t", "q", "qd", "qdd", "tau", "waypoint_index")
@@ -49,6 +50,9 @@ class Trajectory:
         tau: (M, n) torque at the left end of interval k (with that interval's acceleration), N m.
         waypoint_index: (N+1,) int, the knot at which waypoint i is reached.
         joint_names: the robot's joint names, or ``()``.
+        payload: ``()`` when the motion carries no payload, else one entry per segment, a
+            `totgc_jax.Payload` or None: every torque of this trajectory (``tau``, `evaluate`,
+            `sample`, `time_scaled`, the certifier) carries it, and the saved files record it.
 
     Before 0 and after T the robot rests at ``q[0]`` and ``q[M]``. Save and load with
     `save` / `load` (npz, csv, ROS JointTrajectory json; docs/files.md); sample the motion
@@ -62,6 +66,7 @@ class Trajectory:
     tau: np.ndarray
     waypoint_index: np.ndarray
     joint_names: tuple[str, ...] = ()
+    payload: tuple = ()
 
     def __post_init__(self) -> None:
         for name in _ARRAYS:
@@ -75,19 +80,26 @@ class Trajectory:
                 raise ValueError(f"trajectory field {name!r} has shape {getattr(self, name).shape}, expected {shape}")
         if self.waypoint_index.ndim != 1:
             raise ValueError("waypoint_index must be one-dimensional")
+        payload = tuple(self.payload or ())
+        if payload and len(payload) != len(self.waypoint_index) - 1:
+            raise ValueError(f"trajectory payload has {len(payload)} entries for {len(self.waypoint_index) - 1} segments")
+        object.__setattr__(self, "payload", () if all(p is None for p in payload) else payload)
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Trajectory):
             return NotImplemented
         return self.joint_names == other.joint_names and all(
             np.array_equal(getattr(self, k), getattr(other, k)) for k in _ARRAYS
-        )
+        ) and _payload.payloads_to_list(self.payload) == _payload.payloads_to_list(other.payload)
 
     __hash__ = None  # arrays are mutable
 
     @classmethod
-    def from_motion(cls, robot: Robot, q0, dt, qdd, waypoint_index) -> "Trajectory":
-        """Roll out the knots from rest at q0 (n,), interval lengths dt (M,) s and accelerations qdd (M, n)."""
+    def from_motion(cls, robot, q0, dt, qdd, waypoint_index, payload=None) -> "Trajectory":
+        """Roll out the knots from rest at q0 (n,), interval lengths dt (M,) s and accelerations qdd (M, n).
+
+        robot: a `Robot` (with ``payload``: one per segment, see `tg.plan`) or a robot that
+        already carries its payloads (``robot.payload.LoadedRobot``)."""
         q0 = np.asarray(q0, dtype=np.float64)
         dt = np.asarray(dt, dtype=np.float64)
         qdd = np.asarray(qdd, dtype=np.float64)
@@ -96,8 +108,33 @@ class Trajectory:
         qd = np.concatenate([zero, np.cumsum(qdd * step, axis=0)])
         q = q0 + np.concatenate([zero, np.cumsum(qd[:-1] * step + 0.5 * qdd * step**2, axis=0)])
         t = np.concatenate([[0.0], np.cumsum(dt)])
-        tau = inverse_dynamics64(robot, q[:-1], qd[:-1], qdd)
-        return cls(t, q, qd, qdd, tau, waypoint_index, robot.joint_names)
+        loaded = _payload.load(robot, payload, len(waypoint_index) - 1)
+        carried = loaded.payloads if isinstance(loaded, _payload.LoadedRobot) else ()
+        base = _payload.base_robot(loaded)
+        segments = _payload.interval_segments(waypoint_index, len(dt))
+        tau = _payload.torques64(loaded, segments, q[:-1], qd[:-1], qdd)
+        return cls(t, q, qd, qdd, tau, waypoint_index, base.joint_names, carried)
+
+    def dynamics(self, robot):
+        """The robot that carries this trajectory's payloads (``robot`` itself without any)."""
+        base = _payload.base_robot(robot)
+        return _payload.load(base, self.payload or None, self.N)
+
+    def torques(self, robot, k, q, qd, qdd) -> np.ndarray:
+        """Float64 torque (..., n) of states q, qd, qdd (..., n) inside intervals k (...), each with
+        its segment's payload."""
+        k = np.broadcast_to(np.asarray(k), np.shape(q)[:-1])
+        segments = _payload.interval_segments(self.waypoint_index, self.M)[k]
+        loaded = self.dynamics(robot)
+        if not isinstance(loaded, _payload.LoadedRobot):
+            return inverse_dynamics64(loaded, q, qd, qdd)
+        flat = lambda a: np.broadcast_to(np.asarray(a, dtype=np.float64), np.shape(q)).reshape(-1, self.n)
+        return _payload.torques64(loaded, segments.ravel(), flat(q), flat(qd), flat(qdd)).reshape(np.shape(q))
+
+    def rest_torques(self, robot) -> np.ndarray:
+        """Gravity torque (2, n) holding the start pose (with segment 1's payload) and the end pose (segment N's)."""
+        zero = np.zeros((2, self.n))
+        return self.torques(robot, np.array([0, self.M - 1]), self.q[[0, -1]], zero, zero)
 
     @property
     def T(self) -> float:
@@ -148,7 +185,7 @@ class Trajectory:
         q = np.where(before, self.q[0], np.where(after, self.q[-1], q))
         qd = np.where(rest, 0.0, qd)
         qdd = np.where(rest, 0.0, qdd)
-        return Samples(t, q, qd, qdd, inverse_dynamics64(robot, q, qd, qdd))
+        return Samples(t, q, qd, qdd, self.torques(robot, k, q, qd, qdd))
 
     def sample(self, robot: Robot, rate_hz: float) -> Samples:
         """The motion on the uniform grid t = 0, 1/rate_hz, 2/rate_hz, ..., with T as the last sample.
@@ -170,7 +207,7 @@ class Trajectory:
         """The same path executed ``factor`` times slower (factor > 1: slower), torques recomputed."""
         qd = self.qd / factor
         qdd = self.qdd / factor**2
-        tau = inverse_dynamics64(robot, self.q[:-1], qd[:-1], qdd)
+        tau = self.torques(robot, np.arange(self.M), self.q[:-1], qd[:-1], qdd)
         return dataclasses.replace(self, t=self.t * factor, qd=qd, qdd=qdd, tau=tau)
 
     def joint_trajectory(self, robot: Robot, rate_hz: float = DEFAULT_RATE_HZ, knots: bool = True) -> dict:
@@ -205,7 +242,10 @@ class Trajectory:
         return out
 
     def _knots_dict(self) -> dict:
-        return {k: getattr(self, k).tolist() for k in _ARRAYS} | {"joint_names": list(self.joint_names)}
+        out = {k: getattr(self, k).tolist() for k in _ARRAYS} | {"joint_names": list(self.joint_names)}
+        if self.payload:
+            out["payload"] = _payload.payloads_to_list(self.payload)
+        return out
 
     @classmethod
     def _from_knots_dict(cls, d: dict, source: str) -> "Trajectory":
@@ -222,7 +262,11 @@ class Trajectory:
         if arrays["qdd"].size == 0 and n:  # (0, n) lists come back as (0,)
             arrays["qdd"] = arrays["qdd"].reshape(0, n)
             arrays["tau"] = arrays["tau"].reshape(0, n)
-        return cls(**arrays, joint_names=tuple(d.get("joint_names", ())))
+        payload = ()
+        if d.get("payload"):
+            payload = _payload.payloads_from_json_value(d["payload"], len(arrays["waypoint_index"]) - 1,
+                                                        f"{source}: payload")
+        return cls(**arrays, joint_names=tuple(d.get("joint_names", ())), payload=payload)
 
     def _csv_text(self, robot: Robot, rate_hz: float) -> str:
         s = self.sample(robot, rate_hz)
@@ -260,8 +304,10 @@ class Trajectory:
         if fmt not in FORMATS:
             raise ValueError(f"unknown trajectory format {fmt!r}: use one of {', '.join(FORMATS)}")
         if fmt == "npz":
+            extra = {"payload": np.array(json.dumps(_payload.payloads_to_list(self.payload)))} if self.payload else {}
             with open(path, "wb") as f:
-                np.savez(f, **{k: getattr(self, k) for k in _ARRAYS}, joint_names=np.array(self.joint_names, dtype=str))
+                np.savez(f, **{k: getattr(self, k) for k in _ARRAYS}, joint_names=np.array(self.joint_names, dtype=str),
+                         **extra)
             return
         if robot is None:
             raise ValueError(f"saving a trajectory as {fmt} samples its torque: pass the robot")
@@ -302,7 +348,14 @@ class Trajectory:
             if missing:
                 raise ValueError(f"{source} is not a trajectory file: missing {', '.join(missing)}")
             names = tuple(data["joint_names"].tolist()) if "joint_names" in data else ()
-            return cls(**{k: data[k] for k in _ARRAYS}, joint_names=names)
+            payload = ()
+            if "payload" in data:
+                try:
+                    value = json.loads(str(data["payload"]))
+                except json.JSONDecodeError as e:
+                    raise ValueError(f"{source}: unreadable payload entry ({e})") from None
+                payload = _payload.payloads_from_json_value(value, len(data["waypoint_index"]) - 1, f"{source}: payload")
+            return cls(**{k: data[k] for k in _ARRAYS}, joint_names=names, payload=payload)
 
 
 def format_from_path(path: Union[str, os.PathLike]) -> str:

@@ -35,7 +35,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ..robot.dynamics import inverse_dynamics
+from ..robot import payload as _payload
 from . import constraints as C
 from . import nlp
 
@@ -76,7 +76,7 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
     (P, dur), (JP, Jdur) = jax.vmap(with_jacobian)(xi, W[:-1], W[1:], d0)  # JP (N, m, 9, 3n, S)
     P = P.reshape(grid.M, 9, 3 * n)
     rest = nlp.rest_torques(robot, W)
-    n_peak = jax.eval_shape(lambda: nlp.peak_values(_states(P, dur, m), _torques(robot, P), limits)).shape[0]
+    n_peak = jax.eval_shape(lambda: nlp.peak_values(_states(P, dur, m), _torques(robot, P), limits, robot)).shape[0]
     lam_peak, lam_rms = lam[:n_peak], lam[n_peak:]
     rms = nlp.has_rms(limits)
 
@@ -85,7 +85,7 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
 
     def merit(P, dur):
         st, tau = _states(P, dur, m), _torques(robot, P)
-        value = nlp.objective_of_durations(dur, d0) + _phr(lam_peak, rho, nlp.peak_values(st, tau, limits))
+        value = nlp.objective_of_durations(dur, d0) + _phr(lam_peak, rho, nlp.peak_values(st, tau, limits, robot))
         if rms:
             value = value + _phr(lam_rms, rho, rms_rows(P[..., n:2 * n] ** 2, tau**2, dur))
         return value
@@ -104,7 +104,7 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
 
     def peaks(P):
         st = st_fixed._replace(q=P[..., :n], qd=P[..., n:2 * n], u=P[:, 0, 2 * n:])
-        return nlp.peak_values(st, _torques(robot, P), limits)
+        return nlp.peak_values(st, _torques(robot, P), limits, robot)
 
     g_peak = peaks(P)
     t_peak = lam_peak + rho * g_peak
@@ -177,6 +177,7 @@ def _states(P, dur, m) -> nlp.States:
 
 
 def _torques(robot, P):
-    """Inverse dynamics at every node (M, 9, n), each node with its own acceleration entry."""
+    """Inverse dynamics at every node (M, 9, n), each node with its own acceleration entry (and its
+    segment's payload: robot.payload.torques, as nlp.node_torques)."""
     n = P.shape[-1] // 3
-    return inverse_dynamics(robot, P[..., :n], P[..., n:2 * n], P[..., 2 * n:])
+    return _payload.torques(robot, P[..., :n], P[..., n:2 * n], P[..., 2 * n:])

@@ -22,7 +22,8 @@ import numpy as np
 import jax
 import jax.numpy as jnp
 
-from ..robot.dynamics import gravity, inverse_dynamics
+from ..robot import payload as _payload
+from ..robot.dynamics import point_velocity
 from . import constraints as C
 from .grid import Grid, segment_nodes, vertex_positions
 
@@ -141,16 +142,35 @@ def objective(layout: Layout, x, W, d0, limits):
 
 
 def node_torques(robot, st: States):
-    """Inverse dynamics at every node (M, 9, n), N m."""
-    return inverse_dynamics(robot, st.q, st.qd, jnp.broadcast_to(st.u[:, None], st.q.shape))
+    """Inverse dynamics at every node (M, 9, n), N m; ``robot`` a Robot, or a LoadedRobot whose
+    segment i's payload loads the nodes of segment i (robot.payload.torques)."""
+    return _payload.torques(robot, st.q, st.qd, jnp.broadcast_to(st.u[:, None], st.q.shape))
 
 
-def peak_values(st: States, tau, limits):
+def tool_speed_values(robot, st: States, limits):
+    """Tool-speed rows |v|^2 / v_peak^2 - 1 at every node (M, 9) (smooth at v = 0), v the velocity of
+    the limit's point, v_peak its segment's peak; empty without a tool-speed limit."""
+    ts = limits.tool_speed
+    if ts is None:
+        return jnp.zeros((0,), st.q.dtype)
+    base = _payload.base_robot(robot)
+    dt = st.q.dtype
+    v = point_velocity(base, st.q, st.qd, ts.frame_name(base), jnp.asarray(ts.point, dt))
+    N = st.durations.shape[0]
+    peak = jnp.repeat(ts.segment_peaks(N, jnp, dt), st.q.shape[0] // N)  # (M,)
+    return (jnp.sum(v**2, axis=-1) / peak[:, None] ** 2 - 1.0).ravel()
+
+
+def peak_values(st: States, tau, limits, robot):
     """The peak constraints (flat): node-local, each row reads one node (velocity, acceleration and
-    parabola vertex from the first node of an interval; the last knot's velocity from the last node)."""
+    parabola vertex from the first node of an interval; the last knot's velocity from the last node;
+    the tool speed, last, from q and qd at a node)."""
     _, qd_knots = knots(st)
     vertex = vertex_positions(st.q[:, 0], st.qd[:, 0], st.u, st.h)
-    return C.peak_constraints(limits, st.q, vertex, qd_knots, st.u, tau)
+    rows = C.peak_constraints(limits, st.q, vertex, qd_knots, st.u, tau)
+    if limits.tool_speed is None:
+        return rows
+    return jnp.concatenate([rows, tool_speed_values(robot, st, limits)])
 
 
 def has_rms(limits) -> bool:
@@ -164,14 +184,14 @@ def rms_values(st: States, qd2, tau2, rest, limits, temperature):
 
 
 def rest_torques(robot, W):
-    """Gravity torque (2, n) at the start and end pose."""
-    return gravity(robot, jnp.stack([W[0], W[-1]]))
+    """Gravity torque (2, n) at the start and end pose (holding the first and the last segment's payload)."""
+    return _payload.rest_gravity(robot, W)
 
 
 def constraints_of_states(st: States, W, robot, limits, temperature):
     """All inequality constraints g <= 0 (flat), scaled by their limits: the peaks, then the RMS rows."""
     tau = node_torques(robot, st)
-    g = [peak_values(st, tau, limits)]
+    g = [peak_values(st, tau, limits, robot)]
     if has_rms(limits):
         g.append(rms_values(st, st.qd**2, tau**2, rest_torques(robot, W), limits, temperature))
     return jnp.concatenate(g)

@@ -166,21 +166,68 @@ def mass_matrix(robot: Robot, q):
     return jnp.swapaxes(cols, -1, -2)
 
 
-@jax.jit
-def joint_poses(robot: Robot, q):
-    """World pose of every joint frame: rotations (..., n, 3, 3), positions (..., n, 3)."""
-    (q,) = _check(robot, q)
-    X = _joint_transforms(jnp, robot, q)
+def _world_poses(xp, robot: Robot, q):
+    """World pose (R, p) of every joint frame, a list over the joints."""
     Rs, ps = [], []
-    for i, (R, p) in enumerate(X):
+    for i, (R, p) in enumerate(_joint_transforms(xp, robot, q)):
         par = robot.parents[i]
         if par < 0:
             Rs.append(R)
             ps.append(p)
         else:
             Rs.append(Rs[par] @ R)
-            ps.append(ps[par] + _mv(jnp, Rs[par], p))
+            ps.append(ps[par] + _mv(xp, Rs[par], p))
+    return Rs, ps
+
+
+@jax.jit
+def joint_poses(robot: Robot, q):
+    """World pose of every joint frame: rotations (..., n, 3, 3), positions (..., n, 3)."""
+    (q,) = _check(robot, q)
+    Rs, ps = _world_poses(jnp, robot, q)
     return jnp.stack(Rs, axis=-3), jnp.stack(ps, axis=-2)
+
+
+def _frame_index(robot: Robot, frame: str) -> int:
+    if frame not in robot.frame_names:
+        raise ValueError(f"unknown frame {frame!r} of {robot.name}; frames: {', '.join(robot.frame_names)}")
+    return robot.frame_names.index(frame)
+
+
+def _point_velocity(xp, robot: Robot, q, qd, frame: str, point):
+    """Linear velocity (..., 3) in the base frame of ``point`` (3,) fixed on ``frame``: the sum over the
+    frame's ancestor joints of qd_i a_i x (x - p_i) (revolute) or qd_i a_i (prismatic), a_i the world axis."""
+    dt = q.dtype
+    k = _frame_index(robot, frame)
+    j = robot.frame_parents[k]
+    v = xp.zeros(q.shape[:-1] + (3,), dt)
+    if j < 0:
+        return v
+    Rs, ps = _world_poses(xp, robot, q)
+    x = ps[j] + _mv(xp, Rs[j], xp.asarray(robot.frame_p[k], dt) + xp.asarray(robot.frame_R[k], dt) @ xp.asarray(point, dt))
+    i = j
+    while i >= 0:
+        a = _mv(xp, Rs[i], xp.asarray(robot.axis[i], dt))
+        qdi = qd[..., i : i + 1]
+        v = v + (a * qdi if robot.joint_types[i] == PRISMATIC else xp.cross(a, x - ps[i]) * qdi)
+        i = robot.parents[i]
+    return v
+
+
+@functools.partial(jax.jit, static_argnames="frame")
+def point_velocity(robot: Robot, q, qd, frame: str, point):
+    """Linear velocity (..., 3) in m/s, in the base frame, of ``point`` (3,) (m, in the axes of
+    ``frame``, a frame name of the URDF) at joint positions q and velocities qd (..., n)."""
+    q, qd = _check(robot, q, qd)
+    return _point_velocity(jnp, robot, q, qd, frame, jnp.asarray(point, q.dtype))
+
+
+def point_velocity64(robot: Robot, q, qd, frame: str, point) -> np.ndarray:
+    """`point_velocity` in float64 NumPy (..., 3): the same code, nothing compiled."""
+    q, qd = np.broadcast_arrays(*[np.asarray(x, dtype=np.float64) for x in (q, qd)])
+    if q.shape[-1:] != (robot.n,):
+        raise ValueError(f"expected joint arrays of shape (..., {robot.n}) for {robot.name}, got {q.shape}")
+    return _point_velocity(np, robot, q, qd, frame, np.asarray(point, dtype=np.float64))
 
 
 @functools.partial(jax.jit, static_argnames="frame")

@@ -99,6 +99,23 @@ class Robot:
 
         return forward_kinematics(self, q, frame)
 
+    @property
+    def tool_frame(self) -> str:
+        """The frame a payload and the tool-speed limit default to: the URDF's last frame (``tool0`` on the UR arms)."""
+        return self.frame_names[-1]
+
+    def with_payload(self, mass, com=(0.0, 0.0, 0.0), inertia=None, frame: Optional[str] = None) -> "Robot":
+        """This robot with a rigid payload attached to ``frame`` (default `tool_frame`).
+
+        mass in kg; com (3,) its centre of mass in m and inertia (3, 3) in kg m^2 about that centre
+        (None: a point mass), both in the frame's axes. The payload is merged into the body of the
+        frame's parent joint (parallel-axis theorem); differentiable in mass, com and inertia.
+        Raises `PayloadError` (a ValueError) for a negative or non-finite mass or an unknown frame.
+        """
+        from .payload import Payload, attach
+
+        return attach(self, Payload(mass, com, inertia, frame))
+
     def __repr__(self) -> str:
         return f"Robot({self.name!r}, n={self.n}, joints={list(self.joint_names)})"
 
