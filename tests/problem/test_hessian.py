@@ -4,7 +4,10 @@ import pytest
 import jax
 import jax.numpy as jnp
 
+import dataclasses
+
 import totgc_jax as tg
+from totgc_jax.robot.payload import load
 from totgc_jax.problem import constraints as C
 from totgc_jax.problem import hessian, nlp
 from totgc_jax.problem.grid import Grid
@@ -19,13 +22,17 @@ def _problem(robot, limits, seed=0):
     return layout, W, d0, x, rng
 
 
-@pytest.mark.parametrize("rms", [False, True])
-def test_merit_derivatives_equal_dense_ad(robot, rms):
-    """Value, gradient and Hessian equal jax.hessian of the PHR merit, with active peak and RMS rows."""
+@pytest.mark.parametrize("rms, cell", [(False, False), (True, False), (True, True)])
+def test_merit_derivatives_equal_dense_ad(robot, rms, cell):
+    """Value, gradient and Hessian equal jax.hessian of the PHR merit, with active peak and RMS rows;
+    ``cell``: a payload on the first segment and a tool-speed limit on the second (its rows active)."""
     limits = tg.Limits.default(robot, acceleration=20.0, velocity_rms={"whole": 0.5, "2.0": 0.6},
                                torque_rms={"whole": 0.1, "0.5": 0.15})
     if not rms:
         limits = limits.peak_only()
+    if cell:
+        robot = load(robot, [tg.Payload(4.0, com=(0.01, 0.0, 0.1), inertia=np.diag([0.02, 0.03, 0.01])), None], 2)
+        limits = dataclasses.replace(limits, tool_speed=tg.ToolSpeed([None, 0.2], point=(0.0, 0.05, 0.1)))
     with jax.enable_x64(True):
         layout, W, d0, x, rng = _problem(robot, limits)
         temp = 0.05
@@ -40,6 +47,9 @@ def test_merit_derivatives_equal_dense_ad(robot, rms):
         g = nlp.constraint_values(layout, x, W, d0, robot, limits, temp)
         active = lam + rho * g > 0
         assert int(active.sum()) >= 5 and (not rms or bool(active[-2 * (8 * 6 + 1) * 6:].any()))
+        if cell:
+            tool = nlp.tool_speed_values(robot, nlp.states(layout, x, W, d0, limits), limits)
+            assert tool.shape == (6 * 9,) and bool(jnp.any(tool[27:] > 0)) and bool(jnp.all(tool[:27] < 0))
         value, grad, H = jax.jit(lambda x: hessian.merit_derivatives(layout, x, W, d0, robot, limits, temp, lam, rho,
                                                                     10_000))(x)
         Hd = jax.hessian(merit)(x)
