@@ -26,6 +26,8 @@ FORMATS = ("npz", "csv", "json")
 #: the demo's built-in path and limits (package data)
 DEMO_WAYPOINTS = "package_sorting_ur5.csv"
 DEMO_LIMITS = "package_sorting_ur5_limits.json"
+#: the payload of `totgc demo --payload` (a package on the segments from the pick to the place)
+DEMO_PAYLOAD = "package_sorting_ur5_payload.json"
 #: intervals per segment of the demo (compile time grows little with it, solve time a lot)
 DEMO_INTERVALS = 4
 #: the demo solves without the peak-only warm start by default: one ALM run in the compiled solver instead
@@ -110,7 +112,7 @@ def _load_array(path: str, what: str) -> np.ndarray:
     return np.asarray(A, dtype=float)
 
 
-def _check_waypoints(robot, limits, W: np.ndarray, label: str, batch: bool = False) -> None:
+def _check_waypoints(robot, limits, W: np.ndarray, label: str, batch: bool = False, check_rest: bool = True) -> None:
     """One-line InputError for every malformed or infeasible path (docs/limits.md, docs/files.md)."""
     from .planner import infeasibility
 
@@ -127,7 +129,12 @@ def _check_waypoints(robot, limits, W: np.ndarray, label: str, batch: bool = Fal
     if bad.size:
         where = ", ".join(f"{k} {i}" for k, i in zip(("path", "waypoint", "joint")[-W.ndim:], bad[0]))
         raise InputError(f"{label}: NaN or inf at {where}")
-    if not batch:
+    if limits.tool_speed is not None:
+        try:
+            limits.tool_speed.check_segments(W.shape[-2] - 1)
+        except ValueError as e:
+            raise InputError(f"{label}: limits: {e}") from None
+    if not batch and check_rest:
         reason = infeasibility(robot, limits, W)
         if reason:
             raise InputError(f"{label}: {reason}")
@@ -146,6 +153,23 @@ def _setup(args):
         limits = tg.Limits.default(robot)
     limits.validate(robot)
     return tg, robot, limits
+
+
+def _load_payload(path, robot, N: int):
+    """The payload of every segment from a payload JSON file (docs/files.md), checked against the
+    robot (frame); None without a file. The robot to plan with: ``robot`` or it carrying the payloads."""
+    from .robot import payload as P
+
+    if not path:
+        return None, robot
+    if not Path(path).is_file():
+        raise InputError(f"payload file not found: {path}")
+    try:
+        payloads = P.payloads_from_json(path, N)
+        return payloads, P.load(robot, payloads, N)
+    except P.PayloadError as e:
+        msg = str(e)
+        raise InputError(msg if msg.startswith("payload file") else f"payload file {path}: {msg}") from None
 
 
 def _check_output(path, what: str) -> Path:
@@ -273,13 +297,15 @@ def _save_plot(fig, path) -> None:
 def cmd_plan(args) -> int:
     tg, robot, limits = _setup(args)
     W = _load_array(args.waypoints, "waypoints")
-    _check_waypoints(robot, limits, W, args.waypoints)
+    _check_waypoints(robot, limits, W, args.waypoints, check_rest=False)
+    payload, loaded = _load_payload(args.payload, robot, len(W) - 1)
+    _check_waypoints(loaded, limits, W, args.waypoints)
     out = _check_output(args.out, "output")
     from .trajectory import format_from_path
 
     fmt = args.format or format_from_path(out)
     plot = _check_output(args.plot, "plot") if args.plot else None
-    result = tg.plan(robot, limits, W, args.intervals_per_segment)
+    result = tg.plan(robot, limits, W, args.intervals_per_segment, payload=payload)
     if result.trajectory is None:
         raise InputError(f"infeasible: {result.reason}")
     fig = None
@@ -304,9 +330,10 @@ def cmd_batch(args) -> int:
 
     P = _load_array(args.paths, "paths")
     _check_waypoints(robot, limits, P, args.paths, batch=True)
+    payload, loaded = _load_payload(args.payload, robot, P.shape[1] - 1)
     out = _check_output(args.out, "output")
     plot = _check_output(args.plot, "plot") if args.plot else None
-    reasons = [infeasibility(robot, limits, W) for W in P]
+    reasons = [infeasibility(loaded, limits, W) for W in P]
     if all(reasons):
         raise InputError(f"{args.paths}: no path is feasible; path 0: {reasons[0]}")
     show = not args.quiet and sys.stderr.isatty()
@@ -318,11 +345,12 @@ def cmd_batch(args) -> int:
         except ImportError as e:
             raise InputError(f"--ray: {e}") from None
         result = plan_ray(robot, limits, P, args.intervals_per_segment, chunk_size=args.chunk_size,
-                          address=args.ray or None, cpus_per_task=args.ray_cpus_per_task, progress=show)
+                          address=args.ray or None, cpus_per_task=args.ray_cpus_per_task, progress=show,
+                          payload=payload)
     else:
         results = []  # plan_chunks pads the last chunk: every chunk reuses one compiled solver
         for _, chunk in tg.plan_chunks(robot, limits, P, args.intervals_per_segment, chunk_size=args.chunk_size,
-                                       progress=show):
+                                       progress=show, payload=payload):
             results.extend(chunk.paths)
         result = PlanResult(tuple(results))
     fig = None
@@ -345,8 +373,14 @@ def cmd_batch(args) -> int:
 def cmd_check(args) -> int:
     tg, robot, limits = _setup(args)
     W = _load_array(args.waypoints, "waypoints")
-    _check_waypoints(robot, limits, W, args.waypoints)
+    _check_waypoints(robot, limits, W, args.waypoints, check_rest=False)
     traj = _load_trajectory(tg, args.trajectory, robot, W)
+    payload, loaded = _load_payload(args.payload, robot, len(W) - 1)
+    if payload is not None:  # check against the stated payload, not the one the file records
+        import dataclasses
+
+        traj = dataclasses.replace(traj, payload=payload)
+    _check_waypoints(traj.dynamics(robot), limits, W, args.waypoints)
     plot = _check_output(args.plot, "plot") if args.plot else None
     cert = tg.certify(robot, limits, W, traj)
     print(cert)
@@ -367,7 +401,7 @@ def _demo(args, timer) -> int:
     import totgc_jax as tg
 
     from .baselines.toppra import ToppraError, plan_toppra, reduced_peak_toppra
-    from .report import evaluate, most_loaded_joint, tables
+    from .report import evaluate, most_loaded_joint, payload_table, tables
 
     data = resources.files("totgc_jax") / "data"
     robot = tg.load_robot(args.robot)
@@ -401,8 +435,16 @@ def _demo(args, timer) -> int:
                 baseline[key] = f"{type(e).__name__}: {e}"
         return baseline
 
+    payload = None
+    if args.payload is not None:
+        with resources.as_file(data / DEMO_PAYLOAD) as p:
+            payload, carrying = _load_payload(args.payload or str(p), robot, len(W) - 1)
+        _check_waypoints(carrying, limits, W, args.waypoints or DEMO_WAYPOINTS)
+
     toppra_result = _in_thread(run_toppra)
     peak_result = _in_thread(tg.plan, robot, limits.peak_only(keep_structure=True), W, K, warm_start=args.warm_start)
+    loaded_result = (_in_thread(tg.plan, robot, limits, W, K, warm_start=args.warm_start, payload=payload)
+                     if payload is not None else None)
     full, t_full = _timed(tg.plan, robot, limits, W, K, warm_start=args.warm_start)
     peak, t_peak = peak_result()
     baseline, t_toppra = toppra_result()
@@ -429,6 +471,15 @@ def _demo(args, timer) -> int:
         toppra_files[fname] = r.trajectory
     joint = most_loaded_joint(rows)
     text = tables(rows, limits, robot, joint)
+    loaded = None
+    if loaded_result is not None:
+        loaded, _ = loaded_result()
+        if loaded.trajectory is None:
+            raise InputError(f"infeasible with the payload: {loaded.reason}")
+        others = [("TOTG-C planned empty", full.trajectory)]
+        if not isinstance(baseline["full"], str):
+            others.append(("TOPP-RA planned empty", baseline["full"].trajectory))
+        text += "\n\n" + payload_table(robot, limits, W, payload, others + [("TOTG-C planned carrying", loaded.trajectory)])
     print()
     print(text)
     print()
@@ -442,6 +493,8 @@ def _demo(args, timer) -> int:
     _check_samples(full.trajectory.T, args.rate, str(out / "totgc.json"))
     out.mkdir(parents=True, exist_ok=True)
     files = {"totgc.npz": full.trajectory, "totgc_peak_only.npz": peak.trajectory, **toppra_files}
+    if loaded is not None:
+        files["totgc_payload.npz"] = loaded.trajectory
     for name, traj in files.items():
         traj.save(out / name)
     full.trajectory.save(out / "totgc.json", robot=robot, rate_hz=args.rate)
@@ -472,6 +525,10 @@ def build_parser() -> argparse.ArgumentParser:
         if waypoints:
             sp.add_argument("--waypoints", required=True, help="waypoints .csv or .npy, shape (N+1, n)")
 
+    def payload(sp):
+        sp.add_argument("--payload", metavar="FILE",
+                        help="payload JSON: mass, com, inertia, frame and the segments that carry it (docs/files.md)")
+
     def intervals(sp, default=10):
         sp.add_argument("--intervals-per-segment", type=_intervals, default=default,
                         help=f"intervals per segment (default {default}, at most {MAX_INTERVALS_PER_SEGMENT})")
@@ -479,6 +536,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("plan", help="plan one path")
     common(sp)
     intervals(sp)
+    payload(sp)
     sp.add_argument("--out", required=True, help="trajectory file (.npz, .csv or .json)")
     sp.add_argument("--format", choices=FORMATS,
                     help="npz: the exact knots; csv: t, q, qd, qdd, tau rows at --rate; json: ROS "
@@ -491,6 +549,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("batch", help="plan a batch of paths")
     common(sp, waypoints=False)
     intervals(sp)
+    payload(sp)
     sp.add_argument("--paths", required=True, help=".npy of shape (B, N+1, n)")
     sp.add_argument("--out", required=True, help="batch .npz")
     sp.add_argument("--chunk-size", type=_positive_int, default=64,
@@ -508,6 +567,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("check", help="certify a trajectory")
     common(sp)
     sp.add_argument("trajectory", help="trajectory file (.npz, .csv or .json written by totgc plan)")
+    sp.add_argument("--payload", metavar="FILE",
+                    help="payload JSON to check the motion with (docs/files.md); default: the payload the "
+                         "trajectory file records, if any")
     sp.add_argument("--plot", help="also write a figure of the trajectory, the worst joint highlighted")
     sp.set_defaults(func=cmd_check)
 
@@ -519,6 +581,10 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--waypoints", help="waypoints instead of the built-in package-sorting path")
     sp.add_argument("--rate", type=_rate, default=100.0,
                     help=f"sampling rate of totgc.json, Hz (default 100, at most {MAX_RATE_HZ:g})")
+    sp.add_argument("--payload", nargs="?", const="", metavar="FILE",
+                    help="also plan the path carrying a payload and print Table III: the plans made empty, "
+                         "executed carrying it, against the plan made with it. Without FILE the built-in "
+                         f"{DEMO_PAYLOAD}: a 3 kg package from the pick (waypoint 1) to the place (waypoint 3)")
     sp.add_argument("--warm-start", action=argparse.BooleanOptionalAction, default=DEMO_WARM_START,
                     help="start TOTG-C from the peak-only problem on a coarser grid (paper eq. 16; tg.plan's "
                          "default). Off by default in the demo: it compiles faster without")

@@ -103,7 +103,7 @@ def plan_ray(
     when Ray is initialized already, its cluster is used. max_retries: reruns of a chunk whose worker
     died. cpus_per_task / memory_per_task (bytes): the resources Ray reserves for a chunk task.
     progress: a tqdm bar over the chunks, in order of completion. plan_kwargs: ``warm_start``,
-    ``dtype``, ``options`` of :func:`totgc_jax.plan_chunks`.
+    ``dtype``, ``options``, ``payload`` of :func:`totgc_jax.plan_chunks`.
     """
     ray = import_ray()
     limits.validate(robot)
@@ -111,7 +111,7 @@ def plan_ray(
         raise ValueError(f"a batch of paths must have shape (B, N+1, n), got {np.shape(W)}")
     if chunk_size < 1:
         raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
-    unknown = set(plan_kwargs) - {"warm_start", "dtype", "options"}
+    unknown = set(plan_kwargs) - {"warm_start", "dtype", "options", "payload"}
     if unknown:
         raise TypeError(f"plan_ray got unexpected keyword argument(s) {sorted(unknown)}")
     B = len(W)

@@ -279,6 +279,12 @@ class Limits:
             torque_peak=self.torque_peak * factor,
         )
 
+    def with_tool_speed(self, peak, point=(0.0, 0.0, 0.0), frame: Optional[str] = None) -> Limits:
+        """Copy with the tool-speed limit ``|v(point)| <= peak`` (`ToolSpeed`: peak in m/s, one number
+        or one per segment with None for no limit; point (3,) m in ``frame``, default the tool frame);
+        ``peak=None`` drops it."""
+        return dataclasses.replace(self, tool_speed=None if peak is None else ToolSpeed(peak, point, frame))
+
     def peak_only(self, keep_structure: bool = False) -> Limits:
         """The peak limits alone: a copy without RMS limits, or with ``keep_structure`` every RMS
         limit set to its peak.

@@ -80,7 +80,7 @@ class PlanResult:
         return self.paths[i]
 
     def save(self, path) -> None:
-        """Write the batch npz of docs/files.md (failed paths: NaN-filled arrays)."""
+        """Write the batch npz of docs/files.md (failed paths: NaN-filled arrays; ``payload``: the paths' payload JSON)."""
         ok = [p.trajectory for p in self.paths if p.trajectory is not None]
         if not ok:
             raise ValueError("no path has a trajectory to save")
@@ -94,6 +94,12 @@ class PlanResult:
         out["T"] = self.T
         out["status"] = np.array(self.status)
         out["joint_names"] = np.array(ref.joint_names)
+        if ref.payload:  # the same for every path of a batch
+            import json
+
+            from .robot.payload import payloads_to_list
+
+            out["payload"] = np.array(json.dumps(payloads_to_list(ref.payload)))
         np.savez(path, **out)
 
 

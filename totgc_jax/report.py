@@ -234,3 +234,23 @@ def tables(rows: Sequence[PlannerFigures], limits: Limits, robot: Robot, joint: 
     return (f"Table I: joint {name} (highest torque RMS ratio); ! = over its limit (by more than 0.1%)\n{t1}\n\n"
             f"Table II: energy = integral |tau . qd| dt, power = energy / T, life = paper eq. (19) with\n"
             f"{rating.describe(limits)}\n{t2}")
+
+
+def payload_table(robot: Robot, limits: Limits, W, payload, trajectories) -> str:
+    """Table III: trajectories (name, Trajectory) executed carrying ``payload`` (one per segment):
+    T and the worst torque peak and RMS ratios under that payload, and whether each certifies."""
+    from .robot.payload import payloads_to_list
+
+    carried = "; ".join(f"{p['mass']:g} kg on segment{'s' if len(p['segments']) > 1 else ''} "
+                        f"{', '.join(map(str, p['segments']))}" for p in payloads_to_list(payload))
+    keys = ["torque"] + [f"torque rms {'whole' if k == WHOLE else k + 's'}" for k in limits.torque_rms]
+    head = ["executed carrying the payload", "T [s]"] + [f"{k} ratio" for k in keys] + ["worst, any limit", "certified"]
+    body = []
+    for name, traj in trajectories:
+        cert = certify(robot, limits, W, traj, payload=payload)
+        body.append([name, f"{traj.T:.3f}"] + [f"{float(np.max(cert.ratios[k])):.3f}" for k in keys]
+                    + [f"{cert.worst_ratio:.3f} ({cert.worst})", "yes" if cert.certified else "no"])
+    widths = [max(len(r[i]) for r in [head] + body) for i in range(len(head))]
+    line = lambda r: "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths)))
+    return "\n".join([f"Table III: the path carrying a payload ({carried}); ratios under that payload",
+                      line(head), "  ".join("-" * w for w in widths)] + [line(r) for r in body])

@@ -61,6 +61,7 @@ import casadi as ca
 import numpy as np
 
 from ..limits import WHOLE, Limits
+from ..robot import payload as _payload
 from ..robot.model import Robot
 from ..trajectory import Trajectory
 from ..problem.constraints import PARTIAL_CELL
@@ -335,7 +336,17 @@ class _NLP:
         h = ca.mtimes(ca.DM(self.S), Dt).T  # (1, M)
         L = ca.reshape(ca.repmat(0.5 * h, 2, 1), 1, self.C)  # cell lengths, in time order
         b = ca.horzcat(ca.MX(1, 1), ca.cumsum(L, 1))  # cell boundaries (1, C+1)
-        self.torque, self.cells = (f.map(M) for f in _interval_functions(robot, limits))
+        base = _payload.base_robot(robot)
+        self.cells = _interval_functions(base, limits)[1].map(M)
+        # the torque of segment i's intervals with its payload (one mapped function per distinct payload)
+        self.segment_robots = [_payload._concrete(robot.segment_robot(i)) if isinstance(robot, _payload.LoadedRobot)
+                               else base for i in range(N)]
+        torque, self._segment_torque = {}, []
+        for i, r in enumerate(self.segment_robots):
+            key = id(robot.payloads[i]) if isinstance(robot, _payload.LoadedRobot) else None
+            if key not in torque:
+                torque[key] = _interval_functions(r, limits)[0]
+            self._segment_torque.append(torque[key].map(int(Ms[i])))
         ID = self.torque(Q[:, :-1], V[:, :-1], U, h)
         position, *cells = self.cells(Q[:, :-1], V[:, :-1], U, h, TAU)
 
@@ -345,7 +356,8 @@ class _NLP:
         con.add(TAU - ID, 0.0, 0.0)  # |tau| <= peak: bounds on TAU
         con.add(position, -1.0, 1.0)
         zero = np.zeros(n)
-        G0, GN = (np.asarray(inverse_dynamics_casadi(robot, W[i], zero, zero)).ravel() ** 2 for i in (0, -1))
+        G0, GN = (np.asarray(inverse_dynamics_casadi(self.segment_robots[i], W[i], zero, zero)).ravel() ** 2
+                  for i in (0, -1))
         rest = {"velocity": (zero, zero), "torque": (G0, GN)}
         self.sources = [b, L]  # what window rows are gathered from: b, L, then F, A_1..A_5 per kind
         self.windows = []  # per window limit: w, index of its F in sources, rest0, restN, factor
@@ -366,6 +378,12 @@ class _NLP:
         self.rows = [np.zeros(0, int) for _ in self.windows]  # chosen pairs joint * 8C + edge, sorted
         self.solver, self.bands, self.built_rows = None, [], []
         self.build_time = time.perf_counter() - start
+
+    def torque(self, q0, qd0, u, h):
+        """ID / tau_peak at the 9 nodes of every interval (n, 9 M), each segment's intervals with its payload."""
+        k = self.waypoint_index
+        cols = lambda X, i, per=1: X[:, int(k[i]) * per:int(k[i + 1]) * per]
+        return ca.horzcat(*[f(cols(q0, i), cols(qd0, i), cols(u, i), cols(h, i)) for i, f in enumerate(self._segment_torque)])
 
     def _window_rows(self, sources, window, pairs, starts, width):
         """Rows (1, P) of one window limit at the pairs (joint * 8C + edge), bands from ``starts``; MX or numbers."""
@@ -552,6 +570,7 @@ def solve_ipopt(
     print_level: int = 0,
     window_band: Optional[int] = WINDOW_BAND,
     ipopt_options: Optional[dict] = None,
+    payload=None,
 ) -> IpoptResult:
     """Time-optimal trajectory through the waypoints W (N+1, n) under ``limits``, by IPOPT.
 
@@ -565,12 +584,17 @@ def solve_ipopt(
     warm start, or if the coarse solve fails, the full problem starts from :func:`initial_guess`.
     window_band: half-width in cells of the window bands (module docstring); None:
     every window sums over all cells. ipopt_options: IPOPT options (name -> value)
-    overriding :func:`default_ipopt_options` in every solve.
+    overriding :func:`default_ipopt_options` in every solve. payload: one per segment, as for
+    ``tg.plan`` (the torque of each segment's intervals and the rest torques carry it). The
+    tool-speed limit is not modelled here (a ValueError).
     """
     start = time.perf_counter()
     W = np.asarray(W, dtype=float)
     if W.ndim != 2 or W.shape[0] < 2 or W.shape[1] != robot.n:
         raise ValueError(f"W must have shape (N+1, {robot.n}) with N >= 1, got {W.shape}")
+    if limits.tool_speed is not None:
+        raise ValueError("the IPOPT reference does not model the tool-speed limit")
+    robot = _payload.load(robot, payload, W.shape[0] - 1)
     Ms = segment_intervals(intervals_per_segment, W.shape[0] - 1)
     options = default_ipopt_options(max_iter, tol, print_level)
     options["ipopt"].update(ipopt_options or {})
