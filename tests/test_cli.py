@@ -98,6 +98,25 @@ BAD_PLAN = [
     ("limits for 5 joints", lambda f: ["--limits", _limits_with(f, "five.json", _five_joints)], "5 joints"),
     ("cannot rest (torque peak below gravity)", lambda f: ["--limits", _limits_with(f, "weak.json", _weak_joint)],
      "cannot rest"),
+    ("missing payload file", lambda f: ["--payload", str(f / "nope_payload.json")], "payload file not found"),
+    ("negative payload mass", lambda f: ["--payload", _write(f, "neg_payload.json", '{"mass": -1, "segments": [1]}')],
+     "mass must be a finite number >= 0"),
+    ("NaN payload mass", lambda f: ["--payload", _write(f, "nan_payload.json", '{"mass": NaN, "segments": [1]}')],
+     "mass must be a finite number >= 0"),
+    ("payload on a missing segment", lambda f: ["--payload", _write(f, "seg_payload.json",
+                                                                    '{"mass": 1, "segments": [3]}')],
+     "segment 3 does not exist"),
+    ("payload frame unknown", lambda f: ["--payload", _write(f, "frame_payload.json",
+                                                             '{"mass": 1, "frame": "flange", "segments": [1]}')],
+     "unknown frame 'flange'"),
+    ("payload too heavy to hold at rest", lambda f: ["--payload", _write(f, "heavy_payload.json",
+                                                                         '{"mass": 80, "segments": [1]}')],
+     "cannot rest at the start pose (with its payload)"),
+    ("tool speed frame unknown", lambda f: ["--limits", _limits_with(
+        f, "tool_frame.json", lambda d: _set(d, ["tool_speed"], {"peak": 0.5, "frame": "flange"}))], "'flange'"),
+    ("tool speed count", lambda f: ["--limits", _limits_with(
+        f, "tool_count.json", lambda d: _set(d, ["tool_speed"], {"peak": [0.5, 0.5, 0.5]}))],
+     "3 values but the path has 2 segments"),
     ("output folder missing", lambda f: ["--out", str(f / "no" / "such" / "t.npz")], "does not exist"),
     ("bad rate", lambda f: ["--rate", "-5"], "--rate"),
     ("bad format", lambda f: ["--format", "xml"], "--format"),
@@ -286,3 +305,40 @@ def test_demo_pipeline(files, capsys):
     robot = tg.load_robot("ur5")
     limits = tg.Limits.from_json(cli.resources.files("totgc_jax") / "data" / cli.DEMO_LIMITS)
     assert tg.certify(robot, limits, W, tg.Trajectory.load(out / "totgc.npz")).certified
+
+
+def test_demo_with_a_payload(files, capsys):
+    """`totgc demo --payload FILE`: Table III beside the paper's tables, the loaded plan certified."""
+    out = files / "demo_payload"
+    payload = _write(files, "payload_demo.json", PAYLOAD)
+    W = np.loadtxt(cli.resources.files("totgc_jax") / "data" / cli.DEMO_WAYPOINTS, delimiter=",")[[0, 3, 4]]
+    np.savetxt(files / "W_demo.csv", W, delimiter=",")
+    code = main(["demo", "--waypoints", str(files / "W_demo.csv"), "--intervals-per-segment", K, "--out", str(out),
+                 "--warm-start", "--payload", payload])
+    text = capsys.readouterr().out
+    assert code == 0 and "Table I" in text and "Table III" in text
+    table = text[text.index("Table III"):].splitlines()
+    carrying = [line for line in table if line.startswith("TOTG-C planned carrying")]
+    assert carrying and carrying[0].rstrip().endswith("yes")
+    assert (out / "totgc_payload.npz").exists()
+    assert main(["demo", "--waypoints", str(files / "W_demo.csv"), "--out", str(out),
+                 "--payload", str(files / "nope.json")]) == 2
+
+
+PAYLOAD = '{"mass": 3.0, "com": [0.0, 0.0, 0.1], "segments": [2]}'
+
+
+def test_plan_and_check_with_a_payload(files, capsys):
+    """`--payload`: the trajectory file records it, `check` uses it, or the one stated instead."""
+    payload = _write(files, "payload.json", PAYLOAD)
+    out = files / "carry.npz"
+    common = ["--robot", "ur5", "--limits", str(files / "limits.json"), "--waypoints", str(files / "W.csv")]
+    assert main(["plan", *common, "--out", str(out), "--intervals-per-segment", K, "--payload", payload]) == 0
+    capsys.readouterr()
+    traj = tg.Trajectory.load(out)
+    assert traj.payload[0] is None and float(traj.payload[1].mass) == 3.0
+    assert main(["check", *common, str(out)]) == 0
+    assert "certified" in capsys.readouterr().out
+    heavy = _write(files, "heavier.json", PAYLOAD.replace("3.0", "12.0"))
+    assert main(["check", *common, str(out), "--payload", heavy]) == 1
+    assert "violates_limits" in capsys.readouterr().out

@@ -146,8 +146,8 @@ def test_rest_pose_holds_its_payload(robot):
 
 
 @pytest.mark.parametrize("payload, match", [
-    ([tg.Payload(-1.0)], "mass must be a finite number >= 0"),
-    ([tg.Payload(float("nan"))], "mass must be a finite number >= 0"),
+    ([tg.Payload(-1.0), None], "mass must be a finite number >= 0"),
+    ([None, tg.Payload(float("nan"))], "mass must be a finite number >= 0"),
     ([None, None, None], "3 entries but the path has 2 segments"),
     ([tg.Payload(1.0, frame="nope"), None], "unknown frame 'nope'"),
     ([tg.Payload(1.0, inertia=-np.eye(3)), None], "non-negative principal moments"),
