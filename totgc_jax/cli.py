@@ -337,6 +337,7 @@ def cmd_batch(args) -> int:
     if all(reasons):
         raise InputError(f"{args.paths}: no path is feasible; path 0: {reasons[0]}")
     show = not args.quiet and sys.stderr.isatty()
+    carry = {} if payload is None else {"payload": payload}
     if args.ray is not None:  # one Ray task per chunk (totgc_jax/distributed.py)
         from .distributed import import_ray, plan_ray
 
@@ -345,12 +346,11 @@ def cmd_batch(args) -> int:
         except ImportError as e:
             raise InputError(f"--ray: {e}") from None
         result = plan_ray(robot, limits, P, args.intervals_per_segment, chunk_size=args.chunk_size,
-                          address=args.ray or None, cpus_per_task=args.ray_cpus_per_task, progress=show,
-                          payload=payload)
+                          address=args.ray or None, cpus_per_task=args.ray_cpus_per_task, progress=show, **carry)
     else:
         results = []  # plan_chunks pads the last chunk: every chunk reuses one compiled solver
         for _, chunk in tg.plan_chunks(robot, limits, P, args.intervals_per_segment, chunk_size=args.chunk_size,
-                                       progress=show, payload=payload):
+                                       progress=show, **carry):
             results.extend(chunk.paths)
         result = PlanResult(tuple(results))
     fig = None

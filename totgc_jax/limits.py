@@ -121,14 +121,13 @@ def _expect_keys(obj, name: str, required: tuple, optional: tuple = ()) -> None:
 
 def _tool_peak(x):
     """A tool-speed peak as given: a number, or one per segment with None (JSON null) for an unlimited
-    segment (inf); NumPy and JAX arrays and tracers pass through."""
+    segment (inf); anything else (arrays, tracers, the leaves JAX puts in a pytree) passes through and
+    is checked by `ToolSpeed.validate`."""
     if isinstance(x, (list, tuple)):
         if any(isinstance(v, (str, bool)) for v in x):
             raise LimitsError(f"tool speed peak must be numbers (m/s) or null, got {x!r:.60}")
         return _vector([math.inf if v is None else v for v in x], "tool speed peak")
-    if isinstance(x, (str, bool)) or x is None:
-        raise LimitsError(f"tool speed peak must be a number in m/s or one per segment, got {x!r:.60}")
-    if isinstance(x, (int, float)):
+    if isinstance(x, (int, float)) and not isinstance(x, bool):
         return np.float64(x)
     return _as_float_array(x, "tool speed peak")
 
@@ -163,6 +162,8 @@ class ToolSpeed:
     def validate(self, robot: Optional[Robot] = None) -> None:
         """Raise `LimitsError` unless the peak is > 0 (a number or one per segment), the point finite
         (3,), and (with ``robot``) the frame one of the robot's."""
+        if isinstance(self.peak, (str, bool)) or self.peak is None:
+            raise LimitsError(f"tool speed peak must be a number in m/s or one per segment, got {self.peak!r:.60}")
         peak = _vector(self.peak, "tool speed peak")
         if peak.ndim > 1 or peak.size == 0:
             raise LimitsError(f"tool speed peak must be a number or one per segment, got shape {peak.shape}")
@@ -208,6 +209,8 @@ class ToolSpeed:
         point = d.get("point", [0.0, 0.0, 0.0])
         if isinstance(point, (str, bool)) or (isinstance(point, list) and any(isinstance(v, (str, bool)) for v in point)):
             raise LimitsError(f"tool speed point must be 3 numbers (m, in the frame), got {point!r:.60}")
+        if isinstance(d["peak"], (str, bool)) or d["peak"] is None:
+            raise LimitsError(f"tool speed peak must be a number in m/s or one per segment, got {d['peak']!r:.60}")
         t = cls(peak=d["peak"], point=point, frame=d.get("frame"))
         t.validate()
         return t

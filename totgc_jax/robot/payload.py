@@ -40,10 +40,12 @@ def tool_frame(robot: Robot) -> str:
 
 def _as_float_array(x, label: str, shape: tuple):
     """Lists, Python numbers and numeric NumPy arrays become float64 arrays of ``shape`` (checked); anything
-    else (JAX arrays, tracers, the leaves JAX puts in a pytree) passes through."""
-    if isinstance(x, (bool, str)):
+    else (JAX arrays, tracers, the leaves JAX puts in a pytree: bools, None, axis specs) passes through and is
+    checked by `Payload.validate`."""
+    if isinstance(x, str):
         raise PayloadError(f"payload {label} must be numbers, got {x!r}")
-    if not (isinstance(x, (list, tuple, float, int)) or (isinstance(x, np.ndarray) and x.dtype.kind in "iuf")):
+    if isinstance(x, bool) or not (isinstance(x, (list, tuple, float, int))
+                                   or (isinstance(x, np.ndarray) and x.dtype.kind in "iuf")):
         return x
     try:
         a = np.asarray(x, dtype=np.float64)
@@ -81,6 +83,9 @@ class Payload:
         non-negative principal moments, and (with ``robot``) the frame one of the robot's, moved by a joint."""
         if any(isinstance(a, jax.core.Tracer) for a in jax.tree_util.tree_leaves(self)):
             return
+        for label, a in (("mass", self.mass), ("centre of mass", self.com), ("inertia", self.inertia)):
+            if isinstance(a, bool) or (a is None and label != "inertia"):
+                raise PayloadError(f"payload {label} must be numbers, got {a!r}")
         m = np.asarray(self.mass, dtype=np.float64)
         if not np.isfinite(m) or m < 0.0:
             raise PayloadError(f"payload mass must be a finite number >= 0 kg, got {float(m)}")
