@@ -88,7 +88,13 @@ def main(argv=None) -> int:
     ap.add_argument("--tool-speed", type=float, default=0.5)
     ap.add_argument("--fd-step", type=float, default=0.1)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--report-only", action="store_true",
+                    help="rewrite the .md and .png from the saved cell_limits.json (no planning)")
     args = ap.parse_args(argv)
+    if args.report_only:
+        saved = json.loads((RESULTS / "cell_limits.json").read_text())
+        report(saved["rows"], saved["meta"], argparse.Namespace(**saved["args"]))
+        return 0
     import jax
     import jax.numpy as jnp
 
@@ -156,11 +162,31 @@ def main(argv=None) -> int:
         Tp = np.array([loaded_path.T for loaded_path in tg.plan(robot, limits, P, K, payload=[None, box(args.mass + h), None]).paths])
         Tm = np.array([loaded_path.T for loaded_path in tg.plan(robot, limits, P, K, payload=[None, box(args.mass - h), None]).paths])
         seconds["finite differences (2 re-solves)"] = time.perf_counter() - t0
-    dT, fd = np.asarray(dT), (Tp - Tm) / (2 * h)
-    for row, g, f in zip(rows, dT, fd):
+    for row, g, f in zip(rows, np.asarray(dT), (Tp - Tm) / (2 * h)):
         row["dT_dmass"], row["dT_dmass_fd"] = float(g), float(f)
-    rel = np.abs(dT - fd) / np.abs(fd)
 
+    total = time.perf_counter() - start
+    meta = dict(command="python benchmarks/cell_limits.py " + " ".join(sys.argv[1:] if argv is None else argv),
+                date=datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M:%S"),
+                machine=load0, versions=versions(), seconds=dict(seconds, total=total))
+    report(rows, meta, args)
+    return 0
+
+
+#: below this |dT*/d(mass)| (s/kg) by finite differences the mass does not move T (no torque limit binds on
+#: the carrying segment): the gradient is compared by its absolute difference there
+FLAT = 1e-3
+
+
+def report(rows, meta, args) -> None:
+    """Summary, results files and figure from the per-path rows."""
+    dT = np.array([r["dT_dmass"] for r in rows])
+    fd = np.array([r["dT_dmass_fd"] for r in rows])
+    moving = np.abs(fd) > FLAT
+    rel = np.abs(dT - fd)[moving] / np.abs(fd)[moving]
+    com, side, K = (0.0, 0.0, 0.1), 0.35, args.intervals
+    seconds = {k: v for k, v in meta["seconds"].items() if k != "total"}
+    total = meta["seconds"]["total"]
     ok = lambda key: sum(r[key] == "certified" for r in rows)
     viol = [r for r in rows if r.get("empty_carrying_torque_ratio", 0) > TOLERANCE]
     kinds = {}
@@ -181,12 +207,9 @@ def main(argv=None) -> int:
         toppra_solved=len(tr), toppra_over_tool=sum(t["tool_ratio"] > TOLERANCE for t in tr),
         toppra_tool_ratio=quantiles([t["tool_ratio"] for t in tr]),
         toppra_carrying_torque_over=sum(t["carrying_torque_ratio"] > TOLERANCE for t in tr),
-        dT_dmass=quantiles(dT), dT_dmass_rel_error=quantiles(rel),
+        dT_dmass=quantiles(dT), dT_dmass_rel_error=quantiles(rel), dT_dmass_moving=int(moving.sum()),
+        dT_dmass_abs_error_flat=quantiles(np.abs(dT - fd)[~moving]),
     )
-    total = time.perf_counter() - start
-    meta = dict(command="python benchmarks/cell_limits.py " + " ".join(sys.argv[1:] if argv is None else argv),
-                date=datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M:%S"),
-                machine=load0, versions=versions(), seconds=dict(seconds, total=total))
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "cell_limits.json").write_text(json.dumps(dict(meta=meta, args=vars(args), summary=S, rows=rows),
                                                         indent=1, default=float))
@@ -218,8 +241,10 @@ def main(argv=None) -> int:
         f"ratio {fmt(S['toppra_tool_ratio'])} |",
         f"| TOPP-RA executed carrying: breaks a torque limit | {S['toppra_carrying_torque_over']} / {S['toppra_solved']} |",
         f"| (d) dT*/d(mass) of (b), s/kg | {fmt(S['dT_dmass'], 4)} |",
-        f"| (d) its relative difference to central differences of re-solved problems (+-{args.fd_step:g} kg) | "
-        f"{fmt(S['dT_dmass_rel_error'], 4)} |", "",
+        f"| (d) paths where the mass moves T (\\|finite difference\\| > {FLAT:g} s/kg) | {S['dT_dmass_moving']} / {S['paths']} |",
+        f"| (d) there: relative difference to central differences of re-solved problems (+-{args.fd_step:g} kg) | "
+        f"{fmt(S['dT_dmass_rel_error'], 4)} |",
+        f"| (d) elsewhere: absolute difference, s/kg | {fmt(S['dT_dmass_abs_error_flat'], 5)} |", "",
         "![T and ratios per path](cell_limits.png)", "",
         "Per path (s; torque ratio of the empty plan executed carrying; tool-speed ratios):", "",
         "| path | T empty | carrying: torque ratio | T payload | T payload + tool | tool ratio | TOPP-RA tool ratio | dT/dm | FD |",
@@ -229,7 +254,8 @@ def main(argv=None) -> int:
          f"{r['toppra'].get('tool_ratio', np.nan):.3f} | {r['dT_dmass']:.4f} | {r['dT_dmass_fd']:.4f} |" for r in rows] + [""]
     (RESULTS / "cell_limits.md").write_text("\n".join(lines))
     print((RESULTS / "cell_limits.md").read_text())
-    return 0
+
+
 
 
 def figure(rows, args) -> None:

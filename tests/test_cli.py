@@ -339,6 +339,7 @@ def test_plan_and_check_with_a_payload(files, capsys):
     assert traj.payload[0] is None and float(traj.payload[1].mass) == 3.0
     assert main(["check", *common, str(out)]) == 0
     assert "certified" in capsys.readouterr().out
+    # a stated payload replaces the recorded one: 12 kg cannot even be held at the end pose
     heavy = _write(files, "heavier.json", PAYLOAD.replace("3.0", "12.0"))
-    assert main(["check", *common, str(out), "--payload", heavy]) == 1
-    assert "violates_limits" in capsys.readouterr().out
+    assert main(["check", *common, str(out), "--payload", heavy]) == 2
+    assert "cannot rest at the end pose (with its payload)" in capsys.readouterr().err
