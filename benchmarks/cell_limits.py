@@ -272,7 +272,7 @@ def figure(rows, args) -> None:
     a.set_xlabel("path")
     a.set_ylabel("T [s]")
     a.set_title("optimal time")
-    a.legend()
+    a.legend(fontsize=8, framealpha=0.8)
     b.plot(i, [r.get("empty_carrying_torque_ratio", np.nan) for r in rows], "o", label="planned empty, executed carrying: torque")
     b.plot(i, [r["toppra"].get("tool_ratio", np.nan) for r in rows], "s", label="TOPP-RA: tool speed")
     b.plot(i, [r["tool_ratio"] for r in rows], "^", label="TOTG-C with the tool limit: tool speed")
