@@ -245,6 +245,7 @@ def report(rows, meta, args) -> None:
         f"| (d) there: relative difference to central differences of re-solved problems (+-{args.fd_step:g} kg) | "
         f"{fmt(S['dT_dmass_rel_error'], 4)} |",
         f"| (d) elsewhere: absolute difference, s/kg | {fmt(S['dT_dmass_abs_error_flat'], 5)} |", "",
+    ] + [f"- {note}" for note in meta.get("notes", [])] + ([""] if meta.get("notes") else []) + [
         "![T and ratios per path](cell_limits.png)", "",
         "Per path (s; torque ratio of the empty plan executed carrying; tool-speed ratios):", "",
         "| path | T empty | carrying: torque ratio | T payload | T payload + tool | tool ratio | TOPP-RA tool ratio | dT/dm | FD |",
