@@ -168,7 +168,7 @@ def _solve_alm(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALMOption
     f = lambda x: nlp.objective(layout, x, W, d0, limits)
     g = lambda x, temp: nlp.constraint_values(layout, x, W, d0, robot, limits, temp)
     d = lambda x, lam, rho, temp, width: hessian.merit_derivatives(layout, x, W, d0, robot, limits, temp, lam, rho,
-                                                                   hessian.COUPLED_ROWS, width)
+                                                                   hessian.COUPLED_ROWS, hessian.ACTIVE_MARGIN, width)
     return alm.solve(f, g, x0, opts, d)
 
 
@@ -199,11 +199,8 @@ def _peak_only_start(robot, limits, W, d0, grid: Grid, opts: alm.ALMOptions, ful
 
 @functools.partial(jax.jit, static_argnames=("grid", "opts", "warm_start", "mesh"))
 def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start: Union[bool, str],
-                 mesh: Optional[jax.sharding.Mesh] = None, active=None) -> Solution:
+                 mesh: Optional[jax.sharding.Mesh] = None) -> Solution:
     """Batched solve of the full problem (peak-only warm start): W (B, N+1, n) -> Solution.
-
-    ``active`` (B,) bool: paths to solve (default all); the others (a batch's padding) get a zero
-    Solution, at no cost when the paths are solved one after the other.
 
     The paths are solved together (``vmap``) on an accelerator and one after the other
     (``lax.map``) on a CPU: together, every path steps until the slowest has converged and the
@@ -221,19 +218,13 @@ def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start:
         return Solution(r.x, d0, r.multipliers, r.temperature, r.converged, r.violation,
                         r.outer_iterations, r.inner_iterations, warm)
 
-    def one_if(args):
-        Wp, act = args
-        skip = lambda Wp: jax.tree_util.tree_map(jnp.zeros_like, jax.eval_shape(one, Wp))
-        return jax.lax.cond(act, one, skip, Wp)
+    def solve(W):
+        return jax.lax.map(one, W) if jax.default_backend() == "cpu" else jax.vmap(one)(W)
 
-    def solve(W, act):
-        return jax.lax.map(one_if, (W, act)) if jax.default_backend() == "cpu" else jax.vmap(one_if)((W, act))
-
-    act = jnp.ones(W.shape[0], bool) if active is None else jnp.asarray(active, bool)
     if mesh is None:
-        return solve(W, act)
+        return solve(W)
     paths = jax.sharding.PartitionSpec("paths")
-    return jax.shard_map(solve, mesh=mesh, in_specs=(paths, paths), out_specs=paths, check_vma=False)(W, act)
+    return jax.shard_map(solve, mesh=mesh, in_specs=paths, out_specs=paths, check_vma=False)(W)
 
 
 _decode = jax.jit(nlp.decode, static_argnums=0)
@@ -272,8 +263,8 @@ def _certify_or_repair(robot, limits, W, traj: Trajectory):
 def _solve_padded(robot, limits, W, grid, options, warm_start, dtype, size: int) -> Solution:
     """Solve paths W (b, N+1, n), b <= size, as one call of fixed batch ``size``.
 
-    The batch is padded with copies of its first path (one compile per size), which are not
-    solved, and, with several local devices, sharded over them along the path axis.
+    The batch is padded with copies of its first path (one compile per size) and,
+    with several local devices, sharded over them along the path axis.
     """
     b = W.shape[0]
     devices = jax.local_devices()
@@ -281,8 +272,7 @@ def _solve_padded(robot, limits, W, grid, options, warm_start, dtype, size: int)
     Wp = np.concatenate([W, np.repeat(W[:1], size - b, axis=0)]) if size > b else W
     mesh = jax.sharding.Mesh(np.array(devices), ("paths",)) if len(devices) > 1 else None
     with jax.enable_x64(dtype == jnp.float64):
-        sol = jax.device_get(_solve_batch(robot, limits, jnp.asarray(Wp, dtype), grid, options, warm_start, mesh,
-                                          np.arange(Wp.shape[0]) < b))
+        sol = jax.device_get(_solve_batch(robot, limits, jnp.asarray(Wp, dtype), grid, options, warm_start, mesh))
     return jax.tree_util.tree_map(lambda a: a[:b], sol)
 
 
