@@ -1,4 +1,7 @@
-"""Shared fixtures: the UR5, and a check that no test leaves float64 switched on globally."""
+"""Shared fixtures: the UR5, a check that no test leaves float64 switched on globally, and the
+compiled programs of each test module released after it."""
+import gc
+
 import jax
 import pytest
 
@@ -15,3 +18,13 @@ def x64_stays_off():
     """Float64 is set per call (jax.enable_x64), never left on by a test."""
     yield
     assert not jax.config.jax_enable_x64
+
+
+@pytest.fixture(autouse=True, scope="module")
+def release_compiled_programs():
+    """Every compiled XLA program keeps ~20 memory mappings of its code; the whole suite in one process
+    compiles enough of them to reach Linux's limit (vm.max_map_count, 65,530), where the next compile or
+    cache write crashes the process. Each module's programs are dropped when it ends."""
+    yield
+    jax.clear_caches()
+    gc.collect()

@@ -211,9 +211,6 @@ def _load_trajectory(tg, path: str, robot, W: np.ndarray):
 # ----------------------------------------------------------------------------- shared
 
 
-_enable_compilation_cache = enable_compilation_cache  # former name
-
-
 class CompileTimer:
     """Seconds spent compiling (tracing, lowering, XLA or loading from the persistent cache), summed
     over threads, while the ``with`` block runs (JAX's monitoring events)."""
