@@ -23,11 +23,18 @@ def _problem(robot, limits, seed=0):
     return layout, W, d0, x, rng
 
 
+@pytest.fixture(scope="module")
+def arm():
+    """The ur5's first three joints (the structure is the same for any n; compiles take half as long)."""
+    return tg.load_robot("ur5", joints=("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint"))
+
+
 @pytest.mark.parametrize("rms, cell, width", [(False, False, 0.0), (True, False, 0.0), (True, True, 0.01)])
-def test_merit_derivatives_equal_dense_ad(robot, rms, cell, width):
+def test_merit_derivatives_equal_dense_ad(arm, rms, cell, width):
     """Value, gradient and Hessian equal jax.hessian of the merit, with active peak and RMS rows;
     ``cell``: a payload on the first segment and a tool-speed limit on the second (its rows active),
     with max(0, .) smoothed (``width`` > 0)."""
+    robot = arm
     limits = tg.Limits.default(robot, acceleration=20.0, velocity_rms={"whole": 0.5, "2.0": 0.6},
                                torque_rms={"whole": 0.1, "0.5": 0.15})
     if not rms:
@@ -49,15 +56,15 @@ def test_merit_derivatives_equal_dense_ad(robot, rms, cell, width):
 
         g = nlp.constraint_values(layout, x, W, d0, robot, limits, temp)
         active = lam + rho * g > 0
-        assert int(active.sum()) >= 5 and (not rms or bool(active[-2 * (8 * 6 + 1) * 6:].any()))
+        assert int(active.sum()) >= 5 and (not rms or bool(active[-2 * (8 * 6 + 1) * robot.n:].any()))
         if cell:
             tool = nlp.tool_speed_values(robot, nlp.states(layout, x, W, d0, limits), limits)
             assert tool.shape == (6 * 9,) and bool(jnp.any(tool[27:] > 0)) and bool(jnp.all(tool[:27] < 0))
         value, grad, H = jax.jit(lambda x: hessian.merit_derivatives(layout, x, W, d0, robot, limits, temp, lam, rho,
                                                                     10_000, width=width))(x)
-        Hd = jax.hessian(merit)(x)
+        Hd = jax.jit(jax.hessian(merit))(x)
         np.testing.assert_allclose(value, merit(x), rtol=1e-12)
-        np.testing.assert_allclose(grad, jax.grad(merit)(x), atol=1e-11 * float(jnp.max(jnp.abs(grad))))
+        np.testing.assert_allclose(grad, jax.jit(jax.grad(merit))(x), atol=1e-11 * float(jnp.max(jnp.abs(grad))))
         np.testing.assert_allclose(H, Hd, atol=1e-11 * float(jnp.max(jnp.abs(Hd))))
 
 
