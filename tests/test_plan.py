@@ -62,6 +62,23 @@ def test_rms_limits_cost_time(batch, robot, limits, paths):
     assert not full.certified and "rms" in full.worst
 
 
+def test_inactive_paths_are_not_solved(robot, limits, paths, batch):
+    """A batch's padding (active False) is skipped; the active paths' solutions are unchanged."""
+    import jax
+    import jax.numpy as jnp
+    from totgc_jax import planner
+    from totgc_jax.problem.grid import Grid
+    from totgc_jax.solver.alm import ALMOptions
+
+    grid = Grid.make(K, paths.shape[1] - 1)
+    with jax.enable_x64(True):
+        run = lambda active: planner._solve_batch(robot, limits, jnp.asarray(paths), grid, ALMOptions(), True, None,
+                                                  np.asarray(active))
+        both, first = run([True, True]), run([True, False])
+    assert int(first.outer_iterations[1]) == 0 and int(first.outer_iterations[0]) > 0
+    np.testing.assert_array_equal(first.x[0], both.x[0])
+
+
 def test_repeated_waypoint_is_a_stop(robot, limits, paths):
     W = np.stack([paths[0][0], paths[0][1], paths[0][1]])
     r = tg.plan(robot, limits, W, K)

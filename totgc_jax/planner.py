@@ -199,8 +199,11 @@ def _peak_only_start(robot, limits, W, d0, grid: Grid, opts: alm.ALMOptions, ful
 
 @functools.partial(jax.jit, static_argnames=("grid", "opts", "warm_start", "mesh"))
 def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start: Union[bool, str],
-                 mesh: Optional[jax.sharding.Mesh] = None) -> Solution:
+                 mesh: Optional[jax.sharding.Mesh] = None, active=None) -> Solution:
     """Batched solve of the full problem (peak-only warm start): W (B, N+1, n) -> Solution.
+
+    ``active`` (B,) bool: paths to solve (default all); the others (a batch's padding) get a zero
+    Solution, at no cost when the paths are solved one after the other.
 
     The paths are solved together (``vmap``) on an accelerator and one after the other
     (``lax.map``) on a CPU: together, every path steps until the slowest has converged and the
@@ -218,13 +221,19 @@ def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start:
         return Solution(r.x, d0, r.multipliers, r.temperature, r.converged, r.violation,
                         r.outer_iterations, r.inner_iterations, warm)
 
-    def solve(W):
-        return jax.lax.map(one, W) if jax.default_backend() == "cpu" else jax.vmap(one)(W)
+    def one_if(args):
+        Wp, act = args
+        skip = lambda Wp: jax.tree_util.tree_map(jnp.zeros_like, jax.eval_shape(one, Wp))
+        return jax.lax.cond(act, one, skip, Wp)
 
+    def solve(W, act):
+        return jax.lax.map(one_if, (W, act)) if jax.default_backend() == "cpu" else jax.vmap(one_if)((W, act))
+
+    act = jnp.ones(W.shape[0], bool) if active is None else jnp.asarray(active, bool)
     if mesh is None:
-        return solve(W)
+        return solve(W, act)
     paths = jax.sharding.PartitionSpec("paths")
-    return jax.shard_map(solve, mesh=mesh, in_specs=paths, out_specs=paths, check_vma=False)(W)
+    return jax.shard_map(solve, mesh=mesh, in_specs=(paths, paths), out_specs=paths, check_vma=False)(W, act)
 
 
 _decode = jax.jit(nlp.decode, static_argnums=0)
@@ -263,8 +272,8 @@ def _certify_or_repair(robot, limits, W, traj: Trajectory):
 def _solve_padded(robot, limits, W, grid, options, warm_start, dtype, size: int) -> Solution:
     """Solve paths W (b, N+1, n), b <= size, as one call of fixed batch ``size``.
 
-    The batch is padded with copies of its first path (one compile per size) and,
-    with several local devices, sharded over them along the path axis.
+    The batch is padded with copies of its first path (one compile per size), which are not
+    solved, and, with several local devices, sharded over them along the path axis.
     """
     b = W.shape[0]
     devices = jax.local_devices()
@@ -272,7 +281,8 @@ def _solve_padded(robot, limits, W, grid, options, warm_start, dtype, size: int)
     Wp = np.concatenate([W, np.repeat(W[:1], size - b, axis=0)]) if size > b else W
     mesh = jax.sharding.Mesh(np.array(devices), ("paths",)) if len(devices) > 1 else None
     with jax.enable_x64(dtype == jnp.float64):
-        sol = jax.device_get(_solve_batch(robot, limits, jnp.asarray(Wp, dtype), grid, options, warm_start, mesh))
+        sol = jax.device_get(_solve_batch(robot, limits, jnp.asarray(Wp, dtype), grid, options, warm_start, mesh,
+                                          np.arange(Wp.shape[0]) < b))
     return jax.tree_util.tree_map(lambda a: a[:b], sol)
 
 
