@@ -18,8 +18,9 @@ problem's structure instead of dense AD:
   velocity or torque), so sum_r mu_r grad^2 g_r = sum_nodes c (2 grad x grad x^T + 2 x grad^2 x)
   with weights c = d(mu . g_rms)/d(x^2), one reverse pass (each node weighted by the multipliers of
   the windows that cover it); those terms join the node blocks.
-- *The curvature of the state map* (P is nonlinear in the durations only) weighted by the
-  merit's gradient in P: one small Hessian per segment.
+- *The curvature of the state map* weighted by the merit's gradient in P: P is linear in a
+  segment's other variables for a fixed duration, so one Hessian-vector product per segment (the
+  duration's row and column).
 - *The coupled rows* (whole-motion and window RMS) add the Gauss-Newton term
   sum_r a_r grad g_r grad g_r^T (a_r the merit's second derivative in g_r): the ``coupled_rows``
   largest, their gradients by one reverse pass each through that row alone (constraints.rms_row),
@@ -136,7 +137,9 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
     J_tau = jnp.moveaxis(Jcols, 0, -1)  # (M, 9, n, 3n)
     H_seg = jnp.einsum("imjas,imjab,imjbt->ist", JP, B, JP)
 
-    # curvature of the state map, weighted by the merit's gradient in P and in the durations
+    # curvature of the state map, weighted by the merit's gradient in P and in the durations. For a
+    # fixed duration the node states are linear in the segment's other variables (grid.segment_nodes),
+    # so only the duration's row and column are nonzero: one Hessian-vector product per segment.
     cP_seg = cP.reshape(N, m, 9, 3 * n)
 
     def curvature(xi, Wa, Wb, d, c, cd):
@@ -144,7 +147,9 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
             Pz, dz = segment(z, Wa, Wb, d)
             return jnp.sum(c * Pz) + cd * dz
 
-        return jax.hessian(weighted)(xi)
+        e0 = jnp.zeros_like(xi).at[0].set(1.0)
+        h = jax.jvp(jax.grad(weighted), (xi,), (e0,))[1]  # the duration's column
+        return jnp.outer(h, e0) + jnp.outer(e0, h) - h[0] * jnp.outer(e0, e0)
 
     H_seg = H_seg + jax.vmap(curvature)(xi, W[:-1], W[1:], d0, cP_seg, cdur)
     grad_seg = jnp.einsum("imja,imjas->is", cP_seg, JP) + cdur[:, None] * Jdur
