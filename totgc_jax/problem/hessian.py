@@ -57,12 +57,12 @@ def _phr(lam, rho, g, width):
 
 def _weights(t, rho, width):
     """First and second derivative of p(t)^2 / (2 rho) in g (t = lam + rho g, p = alm.positive_part of
-    width rho ``width``): the multiplier and the curvature."""
+    width rho ``width``): the multiplier (alm.multiplier) and the curvature."""
     if _exact(width):
-        return jnp.maximum(0.0, t), rho * (t > 0)
+        return alm.multiplier(t, 0.0), rho * (t > 0)
     w = rho * width
     p, sig = alm.positive_part(t, w), jax.nn.sigmoid(t / w)
-    return p * sig, rho * (sig**2 + p * sig * (1.0 - sig) / w)
+    return alm.multiplier(t, w), rho * (sig**2 + p * sig * (1.0 - sig) / w)
 
 
 def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, lam, rho, coupled_rows: int,
