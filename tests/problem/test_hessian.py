@@ -1,4 +1,5 @@
-"""The structured merit Hessian (problem/hessian.py) against dense AD of the same merit."""
+"""The structured merit derivatives (problem/hessian.py) against dense AD: the value and gradient of the
+merit, and the Hessian of the model the structured one stands for."""
 import numpy as np
 import pytest
 import jax
@@ -7,7 +8,7 @@ import jax.numpy as jnp
 import dataclasses
 
 import totgc_jax as tg
-from totgc_jax.robot.payload import load
+from totgc_jax.robot.payload import load, torques
 from totgc_jax.problem import constraints as C
 from totgc_jax.problem import hessian, nlp
 from totgc_jax.problem.grid import Grid
@@ -29,11 +30,43 @@ def arm():
     return tg.load_robot("ur5", joints=("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint"))
 
 
+def _model_merit(layout, x0, W, d0, robot, limits, temp, lam, rho, width):
+    """The merit, and the merit whose Hessian the structured one is: the node torques linear in the
+    node states and the RMS rows linear in the interval lengths, both around x0."""
+    m = layout.grid.m
+    st0 = nlp.states(layout, x0, W, d0, limits)
+    accel = lambda st: jnp.broadcast_to(st.u[:, None], st.q.shape)
+    tau0, tau_tangent = jax.linearize(lambda q, qd, a: torques(robot, q, qd, a), st0.q, st0.qd, accel(st0))
+    rest = nlp.rest_torques(robot, W)
+
+    def rms_of(qd2, tau2, dur):
+        return nlp.rms_values(st0._replace(h=jnp.repeat(dur / m, m)), qd2, tau2, rest, limits, temp)
+
+    _, rms_in_durations = jax.linearize(lambda d: rms_of(st0.qd**2, tau0**2, d), st0.durations)
+
+    def merit(x):
+        g = nlp.constraint_values(layout, x, W, d0, robot, limits, temp)
+        return nlp.objective(layout, x, W, d0, limits) + jnp.sum(
+            alm.positive_part(lam + rho * g, rho * width) ** 2 - lam**2) / (2 * rho)
+
+    def model(x):
+        st = nlp.states(layout, x, W, d0, limits)
+        tau = tau0 + tau_tangent(st.q - st0.q, st.qd - st0.qd, accel(st) - accel(st0))
+        g = [nlp.peak_values(st, tau, limits, robot)]
+        if nlp.has_rms(limits):
+            g.append(rms_of(st.qd**2, tau**2, st0.durations) + rms_in_durations(st.durations - st0.durations))
+        g = jnp.concatenate(g)
+        return nlp.objective(layout, x, W, d0, limits) + jnp.sum(
+            alm.positive_part(lam + rho * g, rho * width) ** 2 - lam**2) / (2 * rho)
+
+    return merit, model
+
+
 @pytest.mark.parametrize("rms, cell, width", [(False, False, 0.0), (True, False, 0.0), (True, True, 0.01)])
 def test_merit_derivatives_equal_dense_ad(arm, rms, cell, width):
-    """Value, gradient and Hessian equal jax.hessian of the merit, with active peak and RMS rows;
-    ``cell``: a payload on the first segment and a tool-speed limit on the second (its rows active),
-    with max(0, .) smoothed (``width`` > 0)."""
+    """Value and gradient equal those of the merit by AD, and the Hessian equals jax.hessian of the model
+    (``_model_merit``), with active peak and RMS rows; ``cell``: a payload on the first segment and a
+    tool-speed limit on the second (its rows active), with max(0, .) smoothed (``width`` > 0)."""
     robot = arm
     limits = tg.Limits.default(robot, acceleration=20.0, velocity_rms={"whole": 0.5, "2.0": 0.6},
                                torque_rms={"whole": 0.1, "0.5": 0.15})
@@ -48,12 +81,7 @@ def test_merit_derivatives_equal_dense_ad(arm, rms, cell, width):
         m = nlp.constraint_values(layout, x, W, d0, robot, limits, temp).shape[0]
         lam = jnp.asarray(np.abs(rng.normal(size=m)) * 8.0)
         rho = 10.0
-
-        def merit(x):
-            g = nlp.constraint_values(layout, x, W, d0, robot, limits, temp)
-            p = alm.positive_part(lam + rho * g, rho * width)
-            return nlp.objective(layout, x, W, d0, limits) + jnp.sum(p**2 - lam**2) / (2 * rho)
-
+        merit, model = _model_merit(layout, x, W, d0, robot, limits, temp, lam, rho, width)
         g = nlp.constraint_values(layout, x, W, d0, robot, limits, temp)
         active = lam + rho * g > 0
         assert int(active.sum()) >= 5 and (not rms or bool(active[-2 * (8 * 6 + 1) * robot.n:].any()))
@@ -62,10 +90,14 @@ def test_merit_derivatives_equal_dense_ad(arm, rms, cell, width):
             assert tool.shape == (6 * 9,) and bool(jnp.any(tool[27:] > 0)) and bool(jnp.all(tool[:27] < 0))
         value, grad, H = jax.jit(lambda x: hessian.merit_derivatives(layout, x, W, d0, robot, limits, temp, lam, rho,
                                                                     10_000, width=width))(x)
-        Hd = jax.jit(jax.hessian(merit))(x)
+        Hm = jax.jit(jax.hessian(model))(x)
         np.testing.assert_allclose(value, merit(x), rtol=1e-12)
+        np.testing.assert_allclose(model(x), merit(x), rtol=1e-12)
         np.testing.assert_allclose(grad, jax.jit(jax.grad(merit))(x), atol=1e-11 * float(jnp.max(jnp.abs(grad))))
-        np.testing.assert_allclose(H, Hd, atol=1e-11 * float(jnp.max(jnp.abs(Hd))))
+        np.testing.assert_allclose(H, Hm, atol=1e-11 * float(jnp.max(jnp.abs(Hm))))
+        # the model leaves out curvature the merit has: it is not the merit's Hessian
+        Hd = jax.jit(jax.hessian(merit))(x)
+        assert float(jnp.max(jnp.abs(H - Hd))) > 1e-6 * float(jnp.max(jnp.abs(Hd)))
 
 
 def test_rms_row_equals_the_row_of_rms_constraints(robot):

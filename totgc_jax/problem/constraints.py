@@ -3,7 +3,7 @@
 Every function returns constraint values ``g`` scaled by their limit, feasible
 where ``g <= 0`` (see docs/constraint-model.md). Inputs are interval lengths h (M,),
 accelerations u (M, n) and the states at the 9 nodes of every interval (M, 9, n,
-``grid.segment_nodes``).
+``grid.interval_nodes``).
 """
 from __future__ import annotations
 

@@ -11,7 +11,7 @@ of segment i must bring the state from ``(W_{i-1}, V_{i-1})`` to ``(W_i, V_i)``:
 Divided by ``h_i`` and ``h_i^2`` these rows no longer depend on the durations, so
 the orthogonal projection onto them is a constant 2x2 solve per segment. With the
 waypoint velocities V (V_0 = V_N = 0) as free variables, every segment is
-projected and rolled out independently of the others (``segment_nodes``, vmapped over
+projected and rolled out independently of the others (``segment_starts``, vmapped over
 the segments): the node states of a segment depend only on its own duration, its
 two waypoint velocities and its own accelerations.
 """
@@ -87,10 +87,10 @@ def _projection_rows(m: int, dtype):
     return jnp.asarray(a2, dtype), jnp.asarray(np.linalg.inv(gram), dtype)
 
 
-def segment_nodes(Wa, Wb, Va, Vb, duration, u):
+def segment_starts(Wa, Wb, Va, Vb, duration, u):
     """One segment: the accelerations closest to ``u`` (m, n) that bring the state from (Wa, Va) to
-    (Wb, Vb) (n,) in ``duration`` (s), and the positions and velocities (m, 9, n) at the nodes
-    NODE_FRACTIONS of its m intervals. Returns (q_nodes, qd_nodes, u_projected)."""
+    (Wb, Vb) (n,) in ``duration`` (s), and the position and velocity (m, n) at the start of each of its
+    m intervals. Returns (q_start, qd_start, u_projected)."""
     m, dtype = u.shape[0], u.dtype
     a2, gram_inv = _projection_rows(m, dtype)
     h = duration / m
@@ -98,13 +98,18 @@ def segment_nodes(Wa, Wb, Va, Vb, duration, u):
     r2 = jnp.sum(u * a2[:, None], axis=0) - (Wb - Wa - Va * duration) / h**2
     lam = gram_inv @ jnp.stack([r1, r2])  # (2, n)
     u = u - lam[0] - lam[1] * a2[:, None]
-    qd = Va + jnp.concatenate([jnp.zeros_like(Va)[None], jnp.cumsum(u * h, axis=0)])  # knots (m+1, n)
-    step = qd[:-1] * h + 0.5 * u * h**2
+    qd = Va + jnp.concatenate([jnp.zeros_like(Va)[None], jnp.cumsum(u[:-1] * h, axis=0)])
+    step = qd[:-1] * h + 0.5 * u[:-1] * h**2
     q = Wa + jnp.concatenate([jnp.zeros_like(Wa)[None], jnp.cumsum(step, axis=0)])
-    s = jnp.asarray(NODE_FRACTIONS, dtype)[None, :, None] * h  # (1, 9, 1)
-    qn = q[:-1, None] + qd[:-1, None] * s + 0.5 * u[:, None] * s**2
-    qdn = qd[:-1, None] + u[:, None] * s
-    return qn, qdn, u
+    return q, qd, u
+
+
+def interval_nodes(q0, qd0, u, h):
+    """Positions and velocities (..., 9, n) at the nodes NODE_FRACTIONS of intervals of length h (s)
+    that start at q0, qd0 (..., n) with constant acceleration u (..., n)."""
+    s = jnp.asarray(NODE_FRACTIONS, u.dtype)[:, None] * h  # (9, 1)
+    q0, qd0, u = q0[..., None, :], qd0[..., None, :], u[..., None, :]
+    return q0 + qd0 * s + 0.5 * u * s**2, qd0 + u * s
 
 
 def vertex_positions(q0, qd0, u, h):

@@ -5,7 +5,7 @@ Decision vector x = [s (N,), y ((N-1) n,), z (M n,)]:
   d0 the initial guess, ``d_min`` = 1 ms so a repeated waypoint (a stop) stays finite;
 - interior waypoint velocities ``V = v_peak * y`` (rad/s), V_0 = V_N = 0;
 - raw accelerations ``v = a_peak * z`` (rad/s^2), projected per segment onto the
-  waypoint equalities (grid.segment_nodes), so the waypoints are hit and
+  waypoint equalities (grid.segment_starts), so the waypoints are hit and
   the path ends at rest by construction.
 The objective is T / sum(d0); the constraints are those of problem.constraints.
 
@@ -25,7 +25,7 @@ import jax.numpy as jnp
 from ..robot import payload as _payload
 from ..robot.dynamics import point_velocity
 from . import constraints as C
-from .grid import Grid, segment_nodes, vertex_positions
+from .grid import Grid, interval_nodes, segment_starts, vertex_positions
 
 #: shortest segment duration (s)
 MIN_DURATION = 1e-3
@@ -77,15 +77,24 @@ def segment_variables(layout: Layout, x):
     return jnp.append(x, jnp.zeros(1, x.dtype))[layout.segment_index()]
 
 
-def segment_states(layout: Layout, xi, Wa, Wb, d0, limits):
-    """One segment's node positions, velocities (m, 9, n), accelerations (m, n) and duration
-    from its variables xi (segment_size,), waypoints Wa, Wb (n,) and initial duration d0."""
+def segment_start_states(layout: Layout, xi, Wa, Wb, d0, limits):
+    """One segment's positions and velocities at the start of each interval and its accelerations
+    (m, n), and its duration, from its variables xi (segment_size,), waypoints Wa, Wb (n,) and
+    initial duration d0."""
     n, m = layout.n, layout.grid.m
     dt = xi.dtype
     vp, ap = jnp.asarray(limits.velocity_peak, dt), jnp.asarray(limits.acceleration_peak, dt)
     duration = MIN_DURATION + d0 * jnp.exp(xi[0])
-    qn, qdn, u = segment_nodes(Wa, Wb, vp * xi[1:1 + n], vp * xi[1 + n:1 + 2 * n], duration,
-                               ap * xi[1 + 2 * n:].reshape(m, n))
+    q, qd, u = segment_starts(Wa, Wb, vp * xi[1:1 + n], vp * xi[1 + n:1 + 2 * n], duration,
+                              ap * xi[1 + 2 * n:].reshape(m, n))
+    return q, qd, u, duration
+
+
+def segment_states(layout: Layout, xi, Wa, Wb, d0, limits):
+    """One segment's node positions, velocities (m, 9, n), accelerations (m, n) and duration
+    (``segment_start_states`` expanded to the nodes by grid.interval_nodes)."""
+    q, qd, u, duration = segment_start_states(layout, xi, Wa, Wb, d0, limits)
+    qn, qdn = interval_nodes(q, qd, u, duration / layout.grid.m)
     return qn, qdn, u, duration
 
 
