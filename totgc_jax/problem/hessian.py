@@ -22,8 +22,8 @@ model built from the problem's structure instead of dense AD:
   windows that cover it).
 - *Torques enter by their Jacobian only* (Gauss-Newton in the inverse dynamics): the torque rows'
   curvature in P is J_tau^T D J_tau per node, D their curvature in the torques (diagonal: every row
-  reads one torque), J_tau from the same 3n compressed tangents; the second derivatives of the
-  inverse dynamics are left out.
+  reads one torque), J_tau from n reverse passes whose cotangent seeds one joint at every node at
+  once; the second derivatives of the inverse dynamics are left out.
 - *The curvature of the state map* weighted by the merit's gradient in P: P is linear in a
   segment's other variables for a fixed duration, so one Hessian-vector product per segment (the
   duration's row and column).
@@ -137,13 +137,15 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
 
     grad_P = jax.grad(local, argnums=0)
 
-    def seeded(k):  # Hessian-vector product in P and torque tangent with component k seeded at every node
+    def seeded(k):  # Hessian-vector product in P with component k seeded at every node
         e = jnp.zeros_like(P).at[..., k].set(1.0)
-        Hk = jax.jvp(lambda P: grad_P(P, tau), (P,), (e,))[1]
-        return Hk, jax.jvp(lambda P: _torques(robot, P), (P,), (e,))[1]
+        return jax.jvp(lambda P: grad_P(P, tau), (P,), (e,))[1]
 
-    Hcols, Jcols = jax.lax.map(seeded, jnp.arange(3 * n))  # (3n, M, 9, 3n), (3n, M, 9, n)
-    J_tau = jnp.moveaxis(Jcols, 0, -1)  # (M, 9, n, 3n)
+    Hcols = jax.lax.map(seeded, jnp.arange(3 * n))  # (3n, M, 9, 3n)
+    # a node's torque reads that node alone: n reverse passes, each with joint k's cotangent at every node
+    _, torque_vjp = jax.vjp(lambda P: _torques(robot, P), P)
+    Jrows = jax.lax.map(lambda k: torque_vjp(jnp.zeros_like(tau).at[..., k].set(1.0))[0], jnp.arange(n))
+    J_tau = jnp.moveaxis(Jrows, 0, -2)  # (M, 9, n, 3n)
     # every row reads P or a torque, and a torque row one torque: the curvature in the torques is
     # diagonal, one Hessian-vector product with a tangent of ones
     D = jax.jvp(lambda t: jax.grad(local, argnums=1)(P, t), (tau,), (jnp.ones_like(tau),))[1]

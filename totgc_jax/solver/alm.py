@@ -45,12 +45,16 @@ class ALMOptions(NamedTuple):
     outer_iterations: int = 25
     inner: str = "lbfgs"  # "lbfgs", or "newton" (needs the merit's derivatives)
     newton_iterations: int = 30  # Newton steps per outer iteration
+    # a Newton subproblem ends when max |gradient| <= newton_gtol: on 3 ur5 set-B paths of 6 waypoints 1e-4
+    # instead of 1e-6 took 99/165/87 instead of 114/295/103 steps for T within 0.001%, 1e-3 gave T 0.07%
+    # longer on one of them (benchmarks/inner_solver.py with each value)
+    newton_gtol: float = 1e-4
     inner_iterations: int = 150  # evaluations per outer iteration once the temperature is at its minimum
     # evaluations per outer iteration while the temperature is above its minimum: on the 5 set-B paths
     # farthest from IPOPT's T, 300 instead of 150 cut the mean gap from 1.6% to 1.0% for 63% more
     # evaluations, while 450 at the minimum temperature instead did not (results/solver_ablation_B.md)
     anneal_inner_iterations: int = 300
-    gtol: float = 1e-6
+    gtol: float = 1e-6  # an L-BFGS subproblem ends when |gradient| < gtol
     rho0: float = 10.0
     rho_growth: float = 5.0
     rho_trigger: float = 0.5
@@ -118,7 +122,7 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
         budget = jnp.where(at_min_temp, opts.inner_iterations, opts.anneal_inner_iterations)
         if opts.inner == "newton":
             inner = newton_minimize(lagrangian, lambda z: merit_derivatives(z, lam, rho, temp, width), x,
-                                    jnp.where(done, 0, opts.newton_iterations), opts.gtol, inner_state)
+                                    jnp.where(done, 0, opts.newton_iterations), opts.newton_gtol, inner_state)
             x_new, g, its, inner_state = inner.x, inner.aux, inner.iterations, inner.shift
         else:
             inner = lbfgs_minimize(lagrangian, x, jnp.where(done, 1, budget), opts.gtol,
