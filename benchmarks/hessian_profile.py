@@ -70,17 +70,21 @@ def main(argv=None):
         st = nlp.states(layout, x, W, d0, limits)
         P = jnp.concatenate([st.q, st.qd, jnp.broadcast_to(st.u[:, None], st.q.shape)], axis=-1)
         torques = lambda P: hessian._torques(robot, P)
-        weighted = lambda P: jnp.sum(torques(P) ** 2)
+
+        def torque_jacobian_reverse(P):
+            vjp = jax.vjp(torques, P)[1]
+            return jax.lax.map(lambda k: vjp(jnp.zeros(P.shape[:-1] + (n,), P.dtype).at[..., k].set(1.0))[0],
+                               jnp.arange(n))
+
         pieces = {
             "merit value": (merit, x),
             "merit value and gradient": (jax.value_and_grad(merit), x),
             "torques at every node": (torques, P),
-            "torque Jacobian at every node (3n tangents)": (
-                lambda P: jax.vmap(lambda k: jax.jvp(torques, (P,), (jnp.zeros_like(P).at[..., k].set(1.0),))[1])(
-                    jnp.arange(3 * n)), P),
-            "node Hessian blocks of a torque function (3n compressed HVPs)": (
-                lambda P: jax.lax.map(lambda k: jax.jvp(jax.grad(weighted), (P,), (jnp.zeros_like(P).at[..., k].set(1.0),))[1],
+            "torque Jacobian at every node (3n forward tangents)": (
+                lambda P: jax.lax.map(lambda k: jax.jvp(torques, (P,), (jnp.zeros_like(P).at[..., k].set(1.0),))[1],
                                       jnp.arange(3 * n)), P),
+            "torque Jacobian at every node (n reverse passes, as merit_derivatives)": (
+                torque_jacobian_reverse, P),
             "Cholesky of the Hessian's size": (jnp.linalg.cholesky, jnp.eye(layout.size) * 2.0),
         }
         for k in (0, hessian.COUPLED_ROWS):

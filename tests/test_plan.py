@@ -173,6 +173,16 @@ def test_optimal_time_matches_ipopt(batch, robot, limits, paths):
         assert abs(p.T - ref.T) <= 0.005 * ref.T, (p.T, ref.T)
 
 
+def test_newton_inner_step_reaches_the_same_time(batch, robot, limits, paths):
+    """The Newton inner step (structured Gauss-Newton Hessian, started from rest) certifies the
+    optimum that L-BFGS with its warm start finds."""
+    from totgc_jax.solver.alm import ALMOptions
+
+    r = tg.plan(robot, limits, paths[0], K, warm_start=False, options=ALMOptions(inner="newton"))
+    assert r.certified
+    assert abs(r.T - batch[0].T) <= 1e-3 * batch[0].T
+
+
 def test_chunks_equal_one_call(robot, limits, paths, batch):
     """Chunks of one path (padded batch shape 1) give the batch's results, in order."""
     chunked = tg.plan(robot, limits, paths, K, chunk_size=1)
