@@ -119,7 +119,7 @@ def test_infeasible_rest_torque(robot, limits, paths):
 
     bad = dataclasses.replace(limits, torque_rms=rms)
     r = tg.plan(robot, bad, W, K)
-    assert r.status == "infeasible" and "rest" in r.reason
+    assert r.status == "infeasible" and ("cannot rest at the start pose:" in r.reason or "cannot rest at the end pose:" in r.reason)
     assert r.trajectory is None and np.isnan(r.T)
 
 

@@ -15,7 +15,7 @@ import dataclasses
 import json
 import math
 import os
-from typing import Mapping, Optional, Union
+from typing import Mapping, Optional, Sequence, Union
 
 import jax
 import numpy as np
@@ -467,8 +467,9 @@ class Limits:
             f.write("{\n" + body + "\n}\n")
 
 
-def check_rest_feasible(robot: Robot, limits: Limits, q) -> None:
-    """Raise `LimitsError` if the robot cannot rest at the poses ``q`` (k, n) or (n,), rad.
+def check_rest_feasible(robot: Robot, limits: Limits, q, labels: Optional[Sequence[str]] = None) -> None:
+    """Raise `LimitsError` if the robot cannot rest at the poses ``q`` (k, n) or (n,), rad; the message
+    names pose i by ``labels[i]`` (default "pose i").
 
     Holding pose q needs the gravity torque |G(q)| (float64) within the torque peak and
     every torque RMS window limit (a window spent wholly at rest has RMS |G(q)|). The
@@ -491,7 +492,7 @@ def check_rest_feasible(robot: Robot, limits: Limits, q) -> None:
         pose, j = np.unravel_index(np.argmax(ratio), ratio.shape)
         if ratio[pose, j] > 1.0:
             raise LimitsError(
-                f"the robot cannot rest at pose {pose}: gravity torque {g[pose, j]:.6g} N m at {_joint(j, robot)} "
+                f"the robot cannot rest at {labels[pose] if labels else f'pose {pose}'}: gravity torque {g[pose, j]:.6g} N m at {_joint(j, robot)} "
                 f"exceeds its {label} {float(bound[j]):.6g} N m"
             )
 

@@ -137,13 +137,10 @@ def infeasibility(robot, limits: Limits, W) -> str:
         check_positions(limits, W, base)
         if isinstance(robot, _payload.LoadedRobot):
             for label, k, pose in (("start", 0, W[0]), ("end", robot.N - 1, W[-1])):
-                try:
-                    check_rest_feasible(_payload._concrete(robot.segment_robot(k)), limits, pose)
-                except LimitsError as e:
-                    held = "with its payload" if robot.payloads[k] is not None else "empty"
-                    raise LimitsError(str(e).replace("at pose 0", f"at the {label} pose ({held})")) from None
+                held = "with its payload" if robot.payloads[k] is not None else "empty"
+                check_rest_feasible(_payload.segment_robot64(robot, k), limits, pose, [f"the {label} pose ({held})"])
         else:
-            check_rest_feasible(robot, limits, np.stack([W[0], W[-1]]))
+            check_rest_feasible(robot, limits, np.stack([W[0], W[-1]]), ["the start pose", "the end pose"])
     except LimitsError as e:
         return str(e)
     return ""

@@ -339,8 +339,7 @@ class _NLP:
         base = _payload.base_robot(robot)
         self.cells = _interval_functions(base, limits)[1].map(M)
         # the torque of segment i's intervals with its payload (one mapped function per distinct payload)
-        self.segment_robots = [_payload._concrete(robot.segment_robot(i)) if isinstance(robot, _payload.LoadedRobot)
-                               else base for i in range(N)]
+        self.segment_robots = [_payload.segment_robot64(robot, i) for i in range(N)]
         torque, self._segment_torque = {}, []
         for i, r in enumerate(self.segment_robots):
             key = id(robot.payloads[i]) if isinstance(robot, _payload.LoadedRobot) else None

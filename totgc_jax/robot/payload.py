@@ -333,12 +333,15 @@ def torques64(robot, segments, q, qd, qdd) -> np.ndarray:
     out = np.empty(q.shape)
     for i in np.unique(segments):
         at = segments == i
-        out[at] = inverse_dynamics64(_concrete(robot.segment_robot(int(i))), q[at], qd[at], qdd[at])
+        out[at] = inverse_dynamics64(segment_robot64(robot, int(i)), q[at], qd[at], qdd[at])
     return out
 
 
-def _concrete(robot: Robot) -> Robot:
-    return jax.tree_util.tree_map(lambda a: np.asarray(a, dtype=np.float64), robot)
+def segment_robot64(robot, i: int) -> Robot:
+    """Segment i's robot (0-based; with its payload when ``robot`` is a LoadedRobot) with float64
+    NumPy parameters, for the NumPy and CasADi code."""
+    r = robot.segment_robot(i) if isinstance(robot, LoadedRobot) else robot
+    return jax.tree_util.tree_map(lambda a: np.asarray(a, dtype=np.float64), r)
 
 
 # ----------------------------------------------------------------------------- files
