@@ -93,8 +93,7 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
     xi = nlp.segment_variables(layout, x)
     (S, dur), (JS, Jdur) = jax.vmap(with_jacobian)(xi, W[:-1], W[1:], d0)  # JS (N, m, 3n, size_i)
     h = dur / m
-    P_seg = jax.vmap(expand)(S, h)
-    P = P_seg.reshape(grid.M, 9, 3 * n)
+    P = jax.vmap(expand)(S, h).reshape(grid.M, 9, 3 * n)
     rest = nlp.rest_torques(robot, W)
     lam_peak_size = jax.eval_shape(lambda: nlp.peak_values(_states(P, dur, m), _torques(robot, P), limits,
                                                            robot)).shape[0]
@@ -113,7 +112,7 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
 
     value, (cP, cdur) = jax.value_and_grad(merit, argnums=(0, 1))(P, dur)
     value = value - jnp.sum(lam**2) / (2.0 * rho)
-    tau = _torques(robot, P)
+    tau, torque_vjp = jax.vjp(lambda P: _torques(robot, P), P)  # the torques, and their reverse pass below
     qd2, tau2 = P[..., n:2 * n] ** 2, tau**2
     if rms:
         g_rms, rms_vjp = jax.vjp(rms_rows, qd2, tau2, dur)
@@ -143,7 +142,6 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
 
     Hcols = jax.lax.map(seeded, jnp.arange(3 * n))  # (3n, M, 9, 3n)
     # a node's torque reads that node alone: n reverse passes, each with joint k's cotangent at every node
-    _, torque_vjp = jax.vjp(lambda P: _torques(robot, P), P)
     Jrows = jax.lax.map(lambda k: torque_vjp(jnp.zeros_like(tau).at[..., k].set(1.0))[0], jnp.arange(n))
     J_tau = jnp.moveaxis(Jrows, 0, -2)  # (M, 9, n, 3n)
     # every row reads P or a torque, and a torque row one torque: the curvature in the torques is
