@@ -159,34 +159,28 @@ def _rms_blocks(limits, M: int, n: int):
 
 def rms_row(limits, h, qd2_nodes, tau2_nodes, tau_rest_start, tau_rest_end, temperature, r):
     """Row r of :func:`rms_constraints` (same arguments), computed from the cells of its own joint:
-    its gradient costs a pass over the cells, not over every window."""
+    its gradient costs a pass over the cells, not over every window. The row's block is looked up
+    in a table, not branched on, so that a batch of rows (vmap) computes one window each."""
     dt = h.dtype
     M, n = h.shape[0], qd2_nodes.shape[-1]
-    T = jnp.sum(h)
-    zero = jnp.zeros_like(tau_rest_start)
-    signals = ((qd2_nodes, zero, zero), (tau2_nodes, tau_rest_start, tau_rest_end))
-
-    def branch(block):
-        i, key, lim, first, count = block
-
-        def value(r):
-            f, rest0, restN = signals[i]
-            local = r - first
-            if key == "whole":
-                j = local
-                ms = jnp.sum(cell_integrals(h, cells(f))[:, j]) / T
-            else:
-                j = local % n
-                pick = lambda a: jnp.take(a, j[None], axis=-1)
-                ms = window_mean_square(h, cells(pick(f)), pick(rest0), pick(restN), jnp.asarray(float(key), dt),
-                                        temperature, local // n)[0]
-            return ms / jnp.take(jnp.asarray(lim, dt), j) ** 2 - 1.0
-
-        return value
-
     blocks = _rms_blocks(limits, M, n)
-    which = sum((r >= b[3]).astype(int) for b in blocks[1:]) if len(blocks) > 1 else 0
-    return jax.lax.switch(which, [branch(b) for b in blocks], r)
+    b = sum((r >= blk[3]).astype(int) for blk in blocks[1:]) if len(blocks) > 1 else 0
+    table = lambda values, dtype=dt: jnp.asarray(values, dtype)[b]
+    local = r - table([blk[3] for blk in blocks], int)
+    j = jnp.where(table([blk[1] == "whole" for blk in blocks], bool), local, local % n)
+    torque = table([blk[0] == 1 for blk in blocks], bool)
+    pick = lambda a: jnp.take(a, j[None], axis=-1)
+    f = cells(jnp.where(torque, pick(tau2_nodes), pick(qd2_nodes)))  # (2M, 5, 1)
+    lim = jnp.take(jnp.stack([jnp.broadcast_to(jnp.asarray(blk[2], dt), (n,)) for blk in blocks]), b * n + j)
+    ms = jnp.sum(cell_integrals(h, f)) / jnp.sum(h)
+    windows = [float(blk[1]) for blk in blocks if blk[1] != "whole"]
+    if windows:
+        w = table([float(blk[1]) if blk[1] != "whole" else windows[0] for blk in blocks])
+        zero = jnp.zeros(1, dt)
+        ms_w = window_mean_square(h, f, jnp.where(torque, pick(tau_rest_start), zero),
+                                  jnp.where(torque, pick(tau_rest_end), zero), w, temperature, local // n)[0]
+        ms = jnp.where(table([blk[1] == "whole" for blk in blocks], bool), ms, ms_w)
+    return ms / lim**2 - 1.0
 
 
 def rms_constraints(limits, h, qd2_nodes, tau2_nodes, tau_rest_start, tau_rest_end, temperature):

@@ -65,12 +65,16 @@ class ALMOptions(NamedTuple):
     # for T at most 0.0023% longer
     objective_rtol: float = 1e-5
     temperature0: float = 0.3
-    temperature_decay: float = 0.5
+    # temperature factor per outer iteration (None: 0.25 for the Newton step, 0.5 for L-BFGS). On 3 ur5
+    # set-B paths of 6 waypoints the Newton step with 0.25 (and penalty_width 0.1) took 63/113/51
+    # instead of 99/165/87 steps, T 0.004% shorter to 0.008% longer (benchmarks/inner_solver.py)
+    temperature_decay: Optional[float] = None
     temperature_min: float = 1e-3
-    # max(0, lam + rho g) in the merit smoothed over penalty_width x temperature in g (0: exact; None: 0.03
+    # max(0, lam + rho g) in the merit smoothed over penalty_width x temperature in g (0: exact; None: 0.1
     # for the Newton step, whose model needs a twice-differentiable merit, 0 for L-BFGS). On 6 ur5 paths
-    # (benchmarks/results/inner_solver_*.md) 0.03 took 144 and 490 Newton steps where counting the rows
-    # within 1% of their bound as active took 343 and 754
+    # 0.03 took 144 and 490 Newton steps where counting the rows within 1% of their bound as active took
+    # 343 and 754; with temperature_decay 0.25, 0.1 took 63/113/51 steps on 3 set-B paths where 0.03
+    # took 77/142/59 and 0.3 87/157/79 with T up to 0.05% longer
     penalty_width: Optional[float] = None
     keep_memory: bool = True  # carry the L-BFGS curvature pairs from one outer iteration to the next
     # L-BFGS curvature pairs: on 6 set-B paths 20 instead of 10 took 10% fewer evaluations and gave
@@ -100,11 +104,13 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
     if opts.inner not in ("lbfgs", "newton"):
         raise ValueError(f"ALMOptions.inner must be 'lbfgs' or 'newton', got {opts.inner!r}")
     dt = x0.dtype
-    smoothing = opts.penalty_width if opts.penalty_width is not None else (0.03 if opts.inner == "newton" else 0.0)
+    newton = opts.inner == "newton"
+    smoothing = opts.penalty_width if opts.penalty_width is not None else (0.1 if newton else 0.0)
+    decay = opts.temperature_decay if opts.temperature_decay is not None else (0.25 if newton else 0.5)
     m = jax.eval_shape(constraints, x0, jnp.asarray(opts.temperature0, dt)).shape[0]
 
     def temperature(k):
-        return jnp.maximum(opts.temperature0 * opts.temperature_decay ** k.astype(dt), opts.temperature_min).astype(dt)
+        return jnp.maximum(opts.temperature0 * decay ** k.astype(dt), opts.temperature_min).astype(dt)
 
     def outer(carry):
         # inner_state: what the inner step carries between outer iterations (L-BFGS curvature pairs, or the Newton shift)
