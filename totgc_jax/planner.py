@@ -160,12 +160,14 @@ class Solution(NamedTuple):
     warm_start_evaluations: jax.Array  # (B, 2) evaluations of the coarse and full-grid peak-only stages (0: skipped)
 
 
-def _solve_alm(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALMOptions) -> alm.ALMResult:
-    """The augmented-Lagrangian solve of one path's NLP (``layout``, waypoints W) from x0."""
+
+def _solve_alm(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALMOptions, rms_weight=1.0) -> alm.ALMResult:
+    """The augmented-Lagrangian solve of one path's NLP (``layout``, waypoints W) from x0, its RMS rows
+    times ``rms_weight`` (0: the peak-only problem, with the same shapes)."""
     f = lambda x: nlp.objective(layout, x, W, d0, limits)
-    g = lambda x, temp: nlp.constraint_values(layout, x, W, d0, robot, limits, temp)
+    g = lambda x, temp: nlp.constraint_values(layout, x, W, d0, robot, limits, temp, rms_weight)
     d = lambda x, lam, rho, temp, width: hessian.merit_derivatives(layout, x, W, d0, robot, limits, temp, lam, rho,
-                                                                   hessian.COUPLED_ROWS, width)
+                                                                   hessian.COUPLED_ROWS, width, rms_weight)
     return alm.solve(f, g, x0, opts, d)
 
 
@@ -194,6 +196,23 @@ def _peak_only_start(robot, limits, W, d0, grid: Grid, opts: alm.ALMOptions, ful
     return x, jnp.stack([coarse_evaluations, full_evaluations])
 
 
+def _solve_in_stages(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALMOptions):
+    """The peak-only problem from x0, then the full one from its solution, by one compiled solve (a scan
+    over the RMS rows' weight, 0 then 1): the Newton step's warm start. On the first 20 set-B paths of
+    10 waypoints it found T within 0.121% of IPOPT's where the Newton step from rest ended 2.7% and
+    4.0% above on two (benchmarks/results/newton_staged_ur5_B_20.md); one compiled solve instead of
+    the three of :func:`_peak_only_start`. Returns (the full problem's ALMResult, evaluations (2,): 0 and the
+    peak-only stage's Newton steps)."""
+
+    def stage(x, rms_weight):
+        r = _solve_alm(robot, layout, limits, W, d0, x, opts, rms_weight)
+        return r.x, r
+
+    _, rs = jax.lax.scan(stage, x0, jnp.asarray([0.0, 1.0], W.dtype))
+    return jax.tree_util.tree_map(lambda a: a[1], rs), jnp.stack([jnp.zeros_like(rs.inner_iterations[0]),
+                                                                  rs.inner_iterations[0]])
+
+
 @functools.partial(jax.jit, static_argnames=("grid", "opts", "warm_start", "mesh"))
 def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start: Union[bool, str],
                  mesh: Optional[jax.sharding.Mesh] = None, active=None) -> Solution:
@@ -212,9 +231,12 @@ def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start:
         d0 = nlp.initial_durations(Wp, limits)
         full = nlp.Layout(grid, robot.n)
         x0, warm = jnp.zeros(full.size, Wp.dtype), jnp.zeros(2, int)
-        if warm_start:
-            x0, warm = _peak_only_start(robot, limits, Wp, d0, grid, opts, full_grid=warm_start != "coarse")
-        r = _solve_alm(robot, full, limits, Wp, d0, x0, opts)
+        if warm_start is True and opts.inner == "newton" and nlp.has_rms(limits):
+            r, warm = _solve_in_stages(robot, full, limits, Wp, d0, x0, opts)
+        else:
+            if warm_start:
+                x0, warm = _peak_only_start(robot, limits, Wp, d0, grid, opts, full_grid=warm_start != "coarse")
+            r = _solve_alm(robot, full, limits, Wp, d0, x0, opts)
         return Solution(r.x, d0, r.multipliers, r.temperature, r.converged, r.violation,
                         r.outer_iterations, r.inner_iterations, warm)
 
@@ -366,9 +388,10 @@ def plan(
 
     W: (N+1, n) one path -> PathResult; (B, N+1, n) a batch -> PlanResult.
     warm_start: True starts the full problem from the peak-only one, solved on a grid of M_i / f
-    intervals per segment (paper eq. 16) and then, with RMS limits, on the full grid; "coarse" skips
-    the full-grid stage (the paper's warm start: faster, but worse local optima where torque RMS
-    binds); False starts from rest-to-rest durations.
+    intervals per segment (paper eq. 16) and then, with RMS limits, on the full grid (with
+    ``options=ALMOptions(inner="newton")``: on the full grid only, by the same compiled solve as the
+    full problem); "coarse" skips the full-grid stage (the paper's warm start: faster, but worse
+    local optima where torque RMS binds); False starts from rest-to-rest durations.
     dtype: float64 (default) or float32 for the solve; the result is always
     rebuilt and certified in float64. chunk_size: solve a batch in chunks of this
     many paths (one compile; see :func:`plan_chunks`), default all at once; with

@@ -100,6 +100,26 @@ def test_merit_derivatives_equal_dense_ad(arm, rms, cell, width):
         assert float(jnp.max(jnp.abs(H - Hd))) > 1e-6 * float(jnp.max(jnp.abs(Hd)))
 
 
+def test_rms_weight_zero_is_the_peak_only_problem(arm):
+    """With the RMS rows weighted 0 (the Newton step's warm-start stage) the merit's value, gradient and
+    Hessian are those of the peak-only problem, whatever the RMS rows' multipliers."""
+    limits = tg.Limits.default(arm, acceleration=20.0, velocity_rms={"whole": 0.5}, torque_rms={"whole": 0.1, "0.5": 0.15})
+    peak = limits.peak_only()
+    with jax.enable_x64(True):
+        layout, W, d0, x, rng = _problem(arm, limits)
+        n_peak = nlp.constraint_values(layout, x, W, d0, arm, peak, 0.05).shape[0]
+        m = nlp.constraint_values(layout, x, W, d0, arm, limits, 0.05).shape[0]
+        lam = jnp.asarray(np.abs(rng.normal(size=m)) * 8.0)
+        off = hessian.merit_derivatives(layout, x, W, d0, arm, limits, 0.05, lam, 10.0, 64, rms_weight=0.0)
+        ref = hessian.merit_derivatives(layout, x, W, d0, arm, peak, 0.05, lam[:n_peak], 10.0, 64)
+        rms_lam = jnp.sum(lam[n_peak:] ** 2) / (2 * 10.0)  # max(0, lam)^2 - lam^2 of the switched-off rows: 0
+        np.testing.assert_allclose(off[0], ref[0], rtol=1e-12, atol=1e-12 * float(rms_lam))
+        for a, b in zip(off[1:], ref[1:]):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(b))))
+        g = nlp.constraint_values(layout, x, W, d0, arm, limits, 0.05, rms_weight=0.0)
+        assert bool(jnp.all(g[n_peak:] == 0.0)) and bool(jnp.any(g[:n_peak] != 0.0))
+
+
 def test_rms_row_equals_the_row_of_rms_constraints(robot):
     limits = tg.Limits.default(robot, velocity_rms={"whole": 0.5, "2.0": 0.6}, torque_rms={"whole": 0.1, "0.5": 0.15})
     rng = np.random.default_rng(1)

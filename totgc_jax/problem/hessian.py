@@ -71,9 +71,10 @@ def _weights(t, rho, width):
 
 
 def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, lam, rho, coupled_rows: int,
-                      width=0.0):
+                      width=0.0, rms_weight=1.0):
     """Value, gradient (size,) and Gauss-Newton Hessian (size, size) of the merit at x (module
-    docstring), max(0, .) smoothed over ``width`` (in g, alm.positive_part; the number 0: the PHR merit)."""
+    docstring), max(0, .) smoothed over ``width`` (in g, alm.positive_part; the number 0: the PHR merit),
+    the RMS rows times ``rms_weight`` (as nlp.constraint_values)."""
     n, grid = layout.n, layout.grid
     m, N = grid.m, grid.N
     dt = x.dtype
@@ -101,7 +102,7 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
     rms = nlp.has_rms(limits)
 
     def rms_rows(qd2, tau2, dur):
-        return nlp.rms_values(_states(P, dur, m), qd2, tau2, rest, limits, temperature)
+        return rms_weight * nlp.rms_values(_states(P, dur, m), qd2, tau2, rest, limits, temperature)
 
     def merit(P, dur):
         st, tau = _states(P, dur, m), _torques(robot, P)
@@ -188,8 +189,8 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
         t = lam_rms + rho * g_rms
         k = min(coupled_rows, t.shape[0])
         _, rows = jax.lax.top_k(t, k)
-        row = lambda qd2, tau2, dur, r: C.rms_row(limits, jnp.repeat(dur / m, m), qd2, tau2, rest[0], rest[1],
-                                                  temperature, r)
+        row = lambda qd2, tau2, dur, r: rms_weight * C.rms_row(limits, jnp.repeat(dur / m, m), qd2, tau2, rest[0],
+                                                               rest[1], temperature, r)
         d_qd2, d_tau2, d_dur = jax.vmap(jax.grad(row, argnums=(0, 1, 2)), (None, None, None, 0))(qd2, tau2, dur, rows)
         on = jnp.sqrt(a_rms[rows])
         a = jnp.einsum("kmjn,mjnb->kmjb", 2.0 * tau * d_tau2 * on[:, None, None, None], J_tau)  # (k, M, 9, 3n)

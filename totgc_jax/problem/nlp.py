@@ -197,18 +197,19 @@ def rest_torques(robot, W):
     return _payload.rest_gravity(robot, W)
 
 
-def constraints_of_states(st: States, W, robot, limits, temperature):
-    """All inequality constraints g <= 0 (flat), scaled by their limits: the peaks, then the RMS rows."""
+def constraints_of_states(st: States, W, robot, limits, temperature, rms_weight=1.0):
+    """All inequality constraints g <= 0 (flat), scaled by their limits: the peaks, then the RMS rows
+    (times ``rms_weight``: 0 switches them off without changing the shapes)."""
     tau = node_torques(robot, st)
     g = [peak_values(st, tau, limits, robot)]
     if has_rms(limits):
-        g.append(rms_values(st, st.qd**2, tau**2, rest_torques(robot, W), limits, temperature))
+        g.append(rms_weight * rms_values(st, st.qd**2, tau**2, rest_torques(robot, W), limits, temperature))
     return jnp.concatenate(g)
 
 
-def constraint_values(layout: Layout, x, W, d0, robot, limits, temperature):
-    """All inequality constraints g(x) <= 0 (flat), scaled by their limits."""
-    return constraints_of_states(states(layout, x, W, d0, limits), W, robot, limits, temperature)
+def constraint_values(layout: Layout, x, W, d0, robot, limits, temperature, rms_weight=1.0):
+    """All inequality constraints g(x) <= 0 (flat), scaled by their limits (``constraints_of_states``)."""
+    return constraints_of_states(states(layout, x, W, d0, limits), W, robot, limits, temperature, rms_weight)
 
 
 def initial_durations(W, limits, factor: float = 1.5):
