@@ -1,14 +1,13 @@
-"""The two inner steps of the augmented-Lagrangian solver side by side: L-BFGS (the default, with
-the peak-only warm-start stages) against Newton with the structured merit Hessian (from rest, no
-warm start), on the same paths, one path per call, in one process.
+"""The inner steps of the augmented-Lagrangian solver side by side, on the same paths, one path per
+call, in one process: L-BFGS (the default, with its peak-only warm-start stages), Newton with the
+structured merit Hessian from rest, and Newton with its peak-only stage (``warm_start=True``).
 
     python benchmarks/inner_solver.py --robot ur5 --limit-set B --waypoints 6 --intervals 10 --paths 3
 
 Writes benchmarks/results/inner_solver_<robot>_<set>_<W>x<K>.{md,json}: per path and solver the
 compile time (the first path's), the solve time, T, status, outer iterations and inner iterations
-(L-BFGS: function evaluations of the full problem, plus those of the warm-start stages; Newton:
-Newton steps, each one Hessian, plus its line-search evaluations), and the time of one merit
-evaluation and of one Hessian on the first path.
+of the full problem (L-BFGS: function evaluations; Newton: Newton steps, each one Hessian), with
+those of the warm-start stages in brackets.
 """
 from __future__ import annotations
 
@@ -24,7 +23,8 @@ from planner_vs_ipopt import limit_set, machine, random_paths, versions, write_r
 
 import totgc_jax as tg  # noqa: E402
 
-SOLVERS = {"lbfgs": dict(inner="lbfgs", warm_start=True), "newton": dict(inner="newton", warm_start=False)}
+SOLVERS = {"lbfgs": dict(inner="lbfgs", warm_start=True), "newton": dict(inner="newton", warm_start=False),
+           "newton_staged": dict(inner="newton", warm_start=True)}
 
 
 def run(args):
@@ -65,13 +65,13 @@ def run(args):
           f"intervals, {args.paths} paths", "",
           f"`{out['command']}` at commit {out['versions'].get('commit')}; load average before "
           f"{out['machine']['load_average']}, after {out['machine_after']['load_average']}. One path per call, "
-          "solve time after the compile. L-BFGS inner = evaluations of the full problem (warm-start stages' in "
-          "brackets); Newton inner = Newton steps.", "",
+          "solve time after the compile. Inner = L-BFGS evaluations or Newton steps of the full problem "
+          "(the warm-start stages' in brackets: coarse + full grid).", "",
           "| path | solver | solve [s] | T [s] | status | outer | inner |", "|---|---|---|---|---|---|---|"]
     for i in range(args.paths):
         for name in args.solvers:
             r = out["runs"][name]["paths"][i]
-            warm = f" ({'+'.join(map(str, r['warm_start_evaluations']))})" if name == "lbfgs" else ""
+            warm = f" ({'+'.join(map(str, r['warm_start_evaluations']))})" if SOLVERS[name]["warm_start"] else ""
             md.append(f"| {i} | {name} | {r['solve_s']:.2f} | {r['T']:.6f} | {r['status']} | {r['outer']} | "
                       f"{r['inner']}{warm} |")
     md += ["", "Compile: " + ", ".join(f"{k} {v['compile_s']:.1f} s" for k, v in out["runs"].items())]
