@@ -160,7 +160,6 @@ class Solution(NamedTuple):
     warm_start_evaluations: jax.Array  # (B, 2) evaluations of the coarse and full-grid peak-only stages (0: skipped)
 
 
-
 def _solve_alm(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALMOptions, rms_weight=1.0) -> alm.ALMResult:
     """The augmented-Lagrangian solve of one path's NLP (``layout``, waypoints W) from x0, its RMS rows
     times ``rms_weight`` (0: the peak-only problem, with the same shapes)."""
@@ -201,8 +200,8 @@ def _solve_in_stages(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALM
     over the RMS rows' weight, 0 then 1): the Newton step's warm start. On the first 20 set-B paths of
     10 waypoints it found T within 0.121% of IPOPT's where the Newton step from rest ended 2.7% and
     4.0% above on two (benchmarks/results/newton_staged_ur5_B_20.md); one compiled solve instead of
-    the three of :func:`_peak_only_start`. Returns (the full problem's ALMResult, evaluations (2,): 0 and the
-    peak-only stage's Newton steps)."""
+    the three of :func:`_peak_only_start`. Returns (the full problem's ALMResult, evaluations (2,):
+    0 and the peak-only stage's Newton steps)."""
 
     def stage(x, rms_weight):
         r = _solve_alm(robot, layout, limits, W, d0, x, opts, rms_weight)

@@ -103,7 +103,8 @@ def test_merit_derivatives_equal_dense_ad(arm, rms, cell, width):
 def test_rms_weight_zero_is_the_peak_only_problem(arm):
     """With the RMS rows weighted 0 (the Newton step's warm-start stage) the merit's value, gradient and
     Hessian are those of the peak-only problem, whatever the RMS rows' multipliers."""
-    limits = tg.Limits.default(arm, acceleration=20.0, velocity_rms={"whole": 0.5}, torque_rms={"whole": 0.1, "0.5": 0.15})
+    limits = tg.Limits.default(arm, acceleration=20.0, velocity_rms={"whole": 0.5},
+                               torque_rms={"whole": 0.1, "0.5": 0.15})
     peak = limits.peak_only()
     with jax.enable_x64(True):
         layout, W, d0, x, rng = _problem(arm, limits)

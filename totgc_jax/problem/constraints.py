@@ -167,7 +167,8 @@ def rms_row(limits, h, qd2_nodes, tau2_nodes, tau_rest_start, tau_rest_end, temp
     b = sum((r >= blk[3]).astype(int) for blk in blocks[1:]) if len(blocks) > 1 else 0
     table = lambda values, dtype=dt: jnp.asarray(values, dtype)[b]
     local = r - table([blk[3] for blk in blocks], int)
-    j = jnp.where(table([blk[1] == "whole" for blk in blocks], bool), local, local % n)
+    whole = table([blk[1] == "whole" for blk in blocks], bool)
+    j = jnp.where(whole, local, local % n)
     torque = table([blk[0] == 1 for blk in blocks], bool)
     pick = lambda a: jnp.take(a, j[None], axis=-1)
     f = cells(jnp.where(torque, pick(tau2_nodes), pick(qd2_nodes)))  # (2M, 5, 1)
@@ -179,7 +180,7 @@ def rms_row(limits, h, qd2_nodes, tau2_nodes, tau_rest_start, tau_rest_end, temp
         zero = jnp.zeros(1, dt)
         ms_w = window_mean_square(h, f, jnp.where(torque, pick(tau_rest_start), zero),
                                   jnp.where(torque, pick(tau_rest_end), zero), w, temperature, local // n)[0]
-        ms = jnp.where(table([blk[1] == "whole" for blk in blocks], bool), ms, ms_w)
+        ms = jnp.where(whole, ms, ms_w)
     return ms / lim**2 - 1.0
 
 
