@@ -195,6 +195,13 @@ def trajectory_figure(robot: Robot, limits: Limits, W, trajectory: Trajectory, c
     return fig
 
 
+def _hist_range(values):
+    """A histogram's range: the values' own, widened to 0.1% of their size where they (nearly) coincide."""
+    lo, hi = float(np.min(values)), float(np.max(values))
+    pad = max(0.0, 1e-3 * max(abs(lo), abs(hi), 1e-12) - (hi - lo)) / 2
+    return lo - pad, hi + pad
+
+
 def batch_figure(result, path=None, title: Optional[str] = None):
     """Histograms of T (certified paths) and of each path's worst constraint ratio (a PlanResult)."""
     from matplotlib.figure import Figure
@@ -207,11 +214,11 @@ def batch_figure(result, path=None, title: Optional[str] = None):
     ratios = np.array([p.certificate.worst_ratio for p in result.paths if p.certificate is not None])
     bins = max(5, min(30, int(np.sqrt(max(len(result), 1))) * 2))
     if len(T):
-        ax_t.hist(T, bins=bins, color="C0", edgecolor="white", linewidth=0.5)
+        ax_t.hist(T, bins=bins, range=_hist_range(T), color="C0", edgecolor="white", linewidth=0.5)
     ax_t.set_xlabel("trajectory time T [s] (certified paths)")
     ax_t.set_ylabel("paths")
     if len(ratios):
-        ax_r.hist(ratios, bins=bins, color="C1", edgecolor="white", linewidth=0.5)
+        ax_r.hist(ratios, bins=bins, range=_hist_range(ratios), color="C1", edgecolor="white", linewidth=0.5)
     ax_r.axvline(1.0, **_PEAK, label="limit")
     ax_r.axvline(TOLERANCE, color="C3", lw=0.9, label=f"certification tolerance {TOLERANCE}")
     ax_r.set_xlabel("worst constraint ratio (value / limit, any constraint)")
