@@ -91,8 +91,11 @@ def main(argv=None):
             pieces[f"merit_derivatives, {k} coupled rows"] = (
                 lambda x, k=k: hessian.merit_derivatives(layout, x, W, d0, robot, limits, temp, lam, rho, k,
                                                          0.03 * temp), x)
-        for name, (f, a) in pieces.items():
-            run_s, compile_s = timed(f, a)
+        pieces[f"merit_derivatives, {hessian.COUPLED_ROWS} coupled rows, RMS rows weighted 0 (the peak-only stage)"] = (
+            lambda x, w: hessian.merit_derivatives(layout, x, W, d0, robot, limits, temp, lam, rho, hessian.COUPLED_ROWS,
+                                                   0.03 * temp, w), x, jnp.asarray(0.0))
+        for name, (f, *a) in pieces.items():
+            run_s, compile_s = timed(f, *a)
             out["pieces"][name] = dict(run_s=run_s, compile_s=compile_s)
             print(f"{name}: {run_s * 1e3:.1f} ms (compile {compile_s:.1f} s)", flush=True)
     out["machine_after"] = machine()

@@ -185,7 +185,8 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
     size = layout.size
     grad = jnp.zeros(size + 1, dt).at[idx].add(to_segments(cP_seg, cdur))[:size]
     H = jnp.zeros((size + 1, size + 1), dt).at[idx[:, :, None], idx[:, None, :]].add(H_seg)
-    if rms and coupled_rows > 0:  # Gauss-Newton term of the coupled rows with the largest lam + rho g
+
+    def coupled(H):  # Gauss-Newton term of the coupled rows with the largest lam + rho g
         t = lam_rms + rho * g_rms
         k = min(coupled_rows, t.shape[0])
         _, rows = jax.lax.top_k(t, k)
@@ -197,7 +198,10 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
         a = a.at[..., n:2 * n].add(2.0 * P[..., n:2 * n] * d_qd2 * on[:, None, None, None])
         G_seg = jax.vmap(to_segments)(a.reshape(k, N, m, 9, 3 * n), d_dur * on[:, None])
         G = jnp.zeros((k, size + 1), dt).at[:, idx].add(G_seg)
-        H = H + G.T @ G
+        return H + G.T @ G
+
+    if rms and coupled_rows > 0:  # zero at rms_weight 0 (the peak-only stage): skipped there
+        H = jax.lax.cond(jnp.asarray(rms_weight) != 0, coupled, lambda H: H, H)
     return value, grad, H[:size, :size]
 
 
