@@ -178,12 +178,13 @@ def part_jax(args, robot, limits, P):
     for p in res.paths:
         paths.append(dict(T=p.T, status=p.status, reason=p.reason, time_scale=p.time_scale,
                           converged=p.converged, outer=p.outer_iterations, inner=p.inner_iterations,
+                          warm_start_inner=p.warm_start_iterations,
                           binding=binding(p.certificate) if p.certificate is not None else None,
                           worst_ratio=p.certificate.worst_ratio if p.certificate is not None else None,
                           ratios={k: float(np.max(v)) for k, v in p.certificate.ratios.items()}
                           if p.certificate is not None else {}))
     return dict(compile_batch_s=compile_s[args.paths], compile_single_s=compile_s[1], batch_wall_s=batch_s,
-                first_call_s=warmup_s,
+                first_call_s=warmup_s, inner_step=ALMOptions().inner,
                 single=single, paths=paths, machine=machine())
 
 
@@ -219,6 +220,7 @@ def report(args):
         for k, r in p.get("ratios", {}).items():
             if r >= 0.999:
                 active[k] = active.get(k, 0) + 1
+    inner = np.array([p["inner"] + p.get("warm_start_inner", 0) for p in paths])
     gaps = np.array([(paths[int(i)]["T"] - r["T"]) / r["T"] for i, r in ipopt.items()
                      if r["success"] and paths[int(i)]["status"] == "certified"])
     ipopt_s = np.array([r["wall_s"] for r in ipopt.values()])
@@ -253,6 +255,7 @@ def report(args):
           f"- machine: {jx['machine']['cores']} cores, {jx['machine']['cpu']}; load average after the JAX part "
           f"{', '.join(f'{x:.1f}' for x in jx['machine']['load_average'])}",
           f"- versions: {out['versions']}",
+          f"- inner step: ALMOptions(inner={jx.get('inner_step', 'lbfgs')!r}), warm_start=True",
           f"- {args.paths} random paths, {args.waypoints} waypoints, {args.intervals} intervals per segment "
           f"(limit sets: see the script's docstring)", "",
           "| figure | value |", "|---|---|",
@@ -261,6 +264,8 @@ def report(args):
           f"| limit kinds active, ratio >= 0.999 (count of paths) | {active or 'not recorded'} |",
           f"| T gap to IPOPT: mean, max abs (n paths) | {100 * g['mean']:.3f}%, {100 * g['max_abs']:.3f}% ({g['n']}) |"
           if g["n"] else "| T gap to IPOPT | no IPOPT result |",
+          f"| inner iterations per path, warm-start stages included: median, max | {int(np.median(inner))}, "
+          f"{int(np.max(inner))} |",
           f"| JAX: one plan() call on {args.paths} paths, wall (s) | {jx['batch_wall_s']:.1f} |",
           f"| JAX batched, per path (s) | {per_path_batch:.3f} |",
           f"| JAX one path per call, median (s; n) | {fmt(out['jax']['single_median_s'])} ({len(single_s)}) |",

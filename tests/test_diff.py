@@ -69,8 +69,8 @@ def test_plan_under_grad_returns_traced_result(arm, limits, paths, grads):
     assert list(np.asarray(seen["status"])) == [diff.OK, diff.OK]
     np.testing.assert_array_equal(np.asarray(g), grads[0])
     assert np.abs(grads[0]).max() > 0
-    # the certified planner (concrete inputs: the ordinary path) agrees on T*
-    ref = tg.plan(arm, limits, paths, K)
+    # the certified planner (concrete inputs: the ordinary path) with the same settings agrees on T*
+    ref = tg.plan(arm, limits, paths, K, options=diff.GRADIENT_OPTIONS)
     assert ref.status == ["certified", "certified"]
     np.testing.assert_allclose(ref.T.sum(), float(T), rtol=1e-6)
 

@@ -57,7 +57,7 @@ def test_forward_matches_planner(layer, arm, limits, paths):
     T = layer(W)
     assert T.shape == (2,) and T.dtype == torch.float64
     assert list(layer.last_status) == [diff.OK, diff.OK]
-    ref = tg.plan(arm, limits, paths, K)
+    ref = tg.plan(arm, limits, paths, K, options=diff.GRADIENT_OPTIONS)
     assert ref.status == ["certified", "certified"]
     np.testing.assert_allclose(T.numpy(), ref.T, rtol=1e-6)
 

@@ -90,6 +90,11 @@ OK, NOT_CONVERGED, KKT_RESIDUAL = 0, 1, 2
 STATUS_NAMES = ("ok", "not_converged", "kkt_residual")
 #: largest relative KKT stationarity residual max|grad f + J^T lam| / max|grad f| accepted
 KKT_TOL = 1e-3
+#: the solver settings for a differentiable solve: the L-BFGS inner step, whose T* is a smooth function of
+#: the inputs on the tests' problem (tests/test_diff.py); with the Newton step (feasibility tolerance
+#: 1e-6, gradient tolerance 1e-7) central differences of T* over 1e-3 rad of the waypoints were 7-14%
+#: off the implicit gradient in two of six directions, nearby paths ending in different optima
+GRADIENT_OPTIONS = alm.ALMOptions(inner="lbfgs")
 #: multipliers above this fraction of the largest define the active set
 ACTIVE_TOL = 1e-6
 #: a constraint without multiplier this close to its bound (scaled) counts as weakly active
@@ -680,7 +685,7 @@ def _prepare(robot: Robot, limits: Limits, W, intervals_per_segment):
 
 
 def plan(robot: Robot, limits: Limits, W, intervals_per_segment: Union[int, Sequence[int]] = 10, *,
-         warm_start: Union[bool, str] = True, options: alm.ALMOptions = alm.ALMOptions(), dtype=jnp.float64,
+         warm_start: Union[bool, str] = True, options: alm.ALMOptions = GRADIENT_OPTIONS, dtype=jnp.float64,
          payload=None) -> DiffPlan:
     """Differentiable solve of one path (N+1, n) or a batch (B, N+1, n): a :class:`DiffPlan`.
 
@@ -711,7 +716,7 @@ def plan(robot: Robot, limits: Limits, W, intervals_per_segment: Union[int, Sequ
 
 
 def optimal_time(robot: Robot, limits: Limits, W, intervals_per_segment=10, *, warm_start: Union[bool, str] = True,
-                 options: alm.ALMOptions = alm.ALMOptions(), dtype=jnp.float64, payload=None):
+                 options: alm.ALMOptions = GRADIENT_OPTIONS, dtype=jnp.float64, payload=None):
     """T* (s) of path W (N+1, n) -> scalar, or a batch (B, N+1, n) -> (B,); differentiable (NaN
     gradient where the solve is not certified, see :func:`plan` and ``DiffPlan.status``)."""
     return plan(robot, limits, W, intervals_per_segment, warm_start=warm_start, options=options, dtype=dtype,
@@ -733,7 +738,7 @@ class DiffSolution(NamedTuple):
 
 
 def solve_differentiable(robot: Robot, limits: Limits, W, intervals_per_segment=10, *, free: str = "nan",
-                         warm_start: Union[bool, str] = True, options: alm.ALMOptions = alm.ALMOptions(),
+                         warm_start: Union[bool, str] = True, options: alm.ALMOptions = GRADIENT_OPTIONS,
                          dtype=jnp.float64, payload=None) -> DiffSolution:
     """T* and the knot trajectory (t, q, qd, qdd, tau), all differentiable, with the status per path."""
     p = plan(robot, limits, W, intervals_per_segment, warm_start=warm_start, options=options, dtype=dtype,

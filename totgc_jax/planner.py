@@ -48,7 +48,8 @@ class PathResult:
     converged: bool = False
     time_scale: float = 1.0  # > 1 when the path was slowed down to certify
     outer_iterations: int = 0
-    inner_iterations: int = 0
+    inner_iterations: int = 0  # Newton steps (L-BFGS: merit evaluations) of the full problem
+    warm_start_iterations: int = 0  # those of its warm-start stages
 
     @property
     def certified(self) -> bool:
@@ -156,8 +157,8 @@ class Solution(NamedTuple):
     converged: jax.Array  # (B,) bool
     violation: jax.Array  # (B,) max scaled constraint violation
     outer_iterations: jax.Array  # (B,) of the full problem
-    inner_iterations: jax.Array  # (B,) evaluations of the full problem
-    warm_start_evaluations: jax.Array  # (B, 2) evaluations of the coarse and full-grid peak-only stages (0: skipped)
+    inner_iterations: jax.Array  # (B,) inner iterations of the full problem
+    warm_start_evaluations: jax.Array  # (B, 2) inner iterations of the coarse and full-grid peak-only stages (0: skipped)
 
 
 def _solve_alm(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALMOptions, rms_weight=1.0) -> alm.ALMResult:
@@ -312,7 +313,8 @@ def _path_result(robot, limits, grid, sol: Solution, j: int, W) -> PathResult:
     status = CERTIFIED if cert.certified else (NOT_CONVERGED if not converged else cert.status)
     reason = "" if cert.certified else f"{cert.worst} at {cert.worst_ratio:.4f} x its limit"
     return PathResult(traj.T, status, traj, cert, reason, converged, scale,
-                      int(sol.outer_iterations[j]), int(sol.inner_iterations[j]))
+                      int(sol.outer_iterations[j]), int(sol.inner_iterations[j]),
+                      int(np.sum(sol.warm_start_evaluations[j])))
 
 
 def plan_chunks(
@@ -378,7 +380,7 @@ def plan(
     *,
     warm_start: Union[bool, str] = True,
     dtype=jnp.float64,
-    options: alm.ALMOptions = alm.ALMOptions(),
+    options: Optional[alm.ALMOptions] = None,
     chunk_size: Optional[int] = None,
     progress: bool = False,
     payload=None,
@@ -386,11 +388,14 @@ def plan(
     """Time-optimal trajectory through waypoints W under every limit of ``limits``.
 
     W: (N+1, n) one path -> PathResult; (B, N+1, n) a batch -> PlanResult.
-    warm_start: True starts the full problem from the peak-only one, solved on a grid of M_i / f
-    intervals per segment (paper eq. 16) and then, with RMS limits, on the full grid (with
-    ``options=ALMOptions(inner="newton")``: on the full grid only, by the same compiled solve as the
-    full problem); "coarse" skips the full-grid stage (the paper's warm start: faster, but worse
-    local optima where torque RMS binds); False starts from rest-to-rest durations.
+    warm_start: True starts the full problem, when it has RMS limits, from the solution of the
+    peak-only one on the same grid, by the same compiled solve (with
+    ``options=ALMOptions(inner="lbfgs")``: from the peak-only problem solved on a grid of M_i / f
+    intervals per segment, paper eq. 16, then on the full grid; "coarse" skips the full-grid stage,
+    faster but with worse local optima where torque RMS binds); False starts from rest-to-rest
+    durations.
+    options: the solver's settings (:class:`~totgc_jax.solver.alm.ALMOptions`); default ``ALMOptions()``,
+    and under a JAX transformation ``diff.GRADIENT_OPTIONS`` (the L-BFGS inner step).
     dtype: float64 (default) or float32 for the solve; the result is always
     rebuilt and certified in float64. chunk_size: solve a batch in chunks of this
     many paths (one compile; see :func:`plan_chunks`), default all at once; with
@@ -405,14 +410,15 @@ def plan(
     certificate and the trajectory (``trajectory.payload``) carry it.
     """
     if _diff.is_traced(robot, limits, W, payload):  # under jax.grad / jit / vmap: implicit differentiation (diff.py)
-        return _diff.plan(robot, limits, W, intervals_per_segment, warm_start=warm_start, options=options, dtype=dtype,
-                          payload=payload)
+        return _diff.plan(robot, limits, W, intervals_per_segment, warm_start=warm_start, dtype=dtype, payload=payload,
+                          options=_diff.GRADIENT_OPTIONS if options is None else options)
     limits.validate(robot)
     W = _validate_waypoints(robot, W)
     single = W.ndim == 2
     Wb = W[None] if single else W
     size = Wb.shape[0] if chunk_size is None else chunk_size
     results = []
+    options = alm.ALMOptions() if options is None else options
     for _, chunk in plan_chunks(robot, limits, Wb, intervals_per_segment, chunk_size=size, warm_start=warm_start,
                                 dtype=dtype, options=options, progress=progress, payload=payload):
         results.extend(chunk.paths)

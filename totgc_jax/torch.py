@@ -117,7 +117,7 @@ class TOTGCLayer(torch.nn.Module):
     """
 
     def __init__(self, robot: Robot, limits: Limits, intervals_per_segment: Union[int, Sequence[int]] = 10, *,
-                 return_trajectory: bool = False, free: str = "nan", options: alm.ALMOptions = alm.ALMOptions(),
+                 return_trajectory: bool = False, free: str = "nan", options: alm.ALMOptions = diff.GRADIENT_OPTIONS,
                  warm_start: bool = True, dtype: torch.dtype = torch.float64):
         super().__init__()
         if free not in diff.FREE_MODES:

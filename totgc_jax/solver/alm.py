@@ -43,7 +43,7 @@ class ALMOptions(NamedTuple):
     """Solver settings (hashable: they are static under jit)."""
 
     outer_iterations: int = 25
-    inner: str = "lbfgs"  # "lbfgs", or "newton" (needs the merit's derivatives)
+    inner: str = "newton"  # "newton" (needs the merit's derivatives), or "lbfgs"
     newton_iterations: int = 30  # Newton steps per outer iteration
     # a Newton subproblem ends when max |gradient| <= newton_gtol: on 3 ur5 set-B paths of 6 waypoints 1e-4
     # instead of 1e-6 took 99/165/87 instead of 114/295/103 steps for T within 0.001%, 1e-3 gave T 0.07%
