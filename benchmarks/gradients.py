@@ -41,7 +41,6 @@ import totgc_jax as tg
 from totgc_jax import diff, planner
 from totgc_jax.problem import nlp
 from totgc_jax.problem.grid import Grid
-from totgc_jax.solver import alm
 
 RESULTS = Path(__file__).parent / "results"
 JOINTS3 = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint")
@@ -103,7 +102,7 @@ def run_case(name, report):
     with jax.enable_x64(True):
         Wj = jnp.asarray(W)
         T_of = lambda W, L=limits, R=robot: np.asarray(diff.optimal_time(R, L, jnp.asarray(W), K))
-        solve = lambda: planner._solve_batch(robot, limits, Wj, grid, alm.ALMOptions(), True)
+        solve = lambda: planner._solve_batch(robot, limits, Wj, grid, diff.GRADIENT_OPTIONS, True)
         sol, res["solve_first_s"], res["solve_s"] = timed(solve)
         res["m_constraints"] = int(sol.multipliers.shape[1])
         vg = jax.value_and_grad(lambda W, L: jnp.sum(tg.plan(robot, L, W, K).T), argnums=(0, 1))
@@ -208,12 +207,12 @@ def unconverged(report):
         seen = {}
 
         def f(W):
-            p = tg.plan(robot, limits, W, K, options=alm.ALMOptions(outer_iterations=1))
+            p = tg.plan(robot, limits, W, K, options=diff.GRADIENT_OPTIONS._replace(outer_iterations=1))
             seen["status"] = p.status
             return jnp.sum(p.T)
 
         g = np.asarray(jax.grad(f)(jnp.asarray(W)))
-    report["unconverged"] = {"options": "ALMOptions(outer_iterations=1)",
+    report["unconverged"] = {"options": "diff.GRADIENT_OPTIONS with outer_iterations=1",
                              "status": [diff.status_name(s) for s in np.asarray(seen["status"])],
                              "gradient_all_nan": bool(np.isnan(g).all())}
 
