@@ -56,7 +56,7 @@ def run(args):
             r = planner._path_result(robot, limits, grid, sol, 0, P[i])
             runs.append(dict(path=i, solve_s=wall, T=r.T, status=r.status, outer=int(sol.outer_iterations[0]),
                              inner=int(sol.inner_iterations[0]),
-                             warm_start_evaluations=np.asarray(sol.warm_start_evaluations[0]).tolist()))
+                             warm_start_iterations=np.asarray(sol.warm_start_iterations[0]).tolist()))
             print(f"{name} path {i}: {wall:.2f} s T={r.T:.6f} {r.status} outer={runs[-1]['outer']} "
                   f"inner={runs[-1]['inner']}", flush=True)
         out["runs"][name] = dict(compile_s=compile_s, paths=runs)
@@ -71,7 +71,7 @@ def run(args):
     for i in range(args.paths):
         for name in args.solvers:
             r = out["runs"][name]["paths"][i]
-            warm = f" ({'+'.join(map(str, r['warm_start_evaluations']))})" if SOLVERS[name]["warm_start"] else ""
+            warm = f" ({'+'.join(map(str, r['warm_start_iterations']))})" if SOLVERS[name]["warm_start"] else ""
             md.append(f"| {i} | {name} | {r['solve_s']:.2f} | {r['T']:.6f} | {r['status']} | {r['outer']} | "
                       f"{r['inner']}{warm} |")
     md += ["", "Compile: " + ", ".join(f"{k} {v['compile_s']:.1f} s" for k, v in out["runs"].items())]

@@ -224,7 +224,7 @@ def stages(args, robot, limits, P) -> dict:
             t0 = time.perf_counter()
             sol = jax.device_get(jax.block_until_ready(solve(robot, limits, jnp.asarray(P[i:i + 1]))))
             wall = time.perf_counter() - t0
-            evals = dict(zip(problems, [int(e) for e in sol.warm_start_evaluations[0]] + [int(sol.inner_iterations[0])]))
+            evals = dict(zip(problems, [int(e) for e in sol.warm_start_iterations[0]] + [int(sol.inner_iterations[0])]))
             estimate = {k: e * cost[k]["median_ms"] / 1e3 for k, e in evals.items()}
             rows.append(dict(path=i, wall_s=wall, evaluations=evals, estimated_s=estimate,
                              outer_full=int(sol.outer_iterations[0])))

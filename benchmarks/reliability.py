@@ -311,7 +311,8 @@ def path_record(tg, robot, lim, W, p) -> dict:
         c = tg.certify(robot, lim, np.asarray(W, np.float64), traj)
         recert = c.status
     return dict(status=p.status, reason=p.reason, T=float(p.T), time_scale=float(p.time_scale),
-                converged=bool(p.converged), outer=int(p.outer_iterations), inner=int(p.inner_iterations), warm_start_inner=int(p.warm_start_iterations),
+                converged=bool(p.converged), outer=int(p.outer_iterations), inner=int(p.inner_iterations),
+                warm_start_inner=int(p.warm_start_iterations),
                 worst=cert.worst if cert is not None else None,
                 worst_ratio=float(cert.worst_ratio) if cert is not None else None,
                 recertified=recert, nan=sorted(set(nan)),

@@ -92,7 +92,8 @@ def test_batch_figure_of_paths_with_equal_times(tmp_path, robot, limits, traject
     """A path and its way back have the same T to round-off: both histograms still draw them."""
     traj = trajectories[0]
     cert = tg.certify(robot, limits, W, traj)
-    paths = (PathResult(traj.T, "certified", traj, cert), PathResult(np.nextafter(traj.T, 2 * traj.T), "certified", traj, cert))
+    paths = (PathResult(traj.T, "certified", traj, cert),
+             PathResult(np.nextafter(traj.T, 2 * traj.T), "certified", traj, cert))
     fig = batch_figure(PlanResult(paths), path=tmp_path / "batch.png")
     ax_t, ax_r = fig.get_axes()
     assert sum(p.get_height() for p in ax_t.patches) == 2

@@ -158,7 +158,7 @@ class Solution(NamedTuple):
     violation: jax.Array  # (B,) max scaled constraint violation
     outer_iterations: jax.Array  # (B,) of the full problem
     inner_iterations: jax.Array  # (B,) inner iterations of the full problem
-    warm_start_evaluations: jax.Array  # (B, 2) inner iterations of the coarse and full-grid peak-only stages (0: skipped)
+    warm_start_iterations: jax.Array  # (B, 2) inner iterations of the coarse and full-grid peak-only stages (0: skipped)
 
 
 def _solve_alm(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALMOptions, rms_weight=1.0) -> alm.ALMResult:
@@ -177,7 +177,7 @@ def _peak_only_start(robot, limits, W, d0, grid: Grid, opts: alm.ALMOptions, ful
     RMS limits in ``limits``, on the full grid. With the coarse stage alone (and 150 evaluations per outer
     iteration), T on the first 20 set-B paths was 0.81% over IPOPT's on average, 3.9% at most; with both
     stages and ALMOptions' defaults, 0.12% and 0.46% (benchmarks/results/planner_vs_ipopt_ur5_B*.md).
-    Returns (x, evaluations (2,) of the two stages, 0 for a stage skipped).
+    Returns (x, inner iterations (2,) of the two stages, 0 for a stage skipped).
     """
     peak = limits.peak_only()
     full = nlp.Layout(grid, robot.n)
@@ -201,8 +201,8 @@ def _solve_in_stages(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALM
     over the RMS rows' weight, 0 then 1): the Newton step's warm start. On the first 20 set-B paths of
     10 waypoints it found T within 0.121% of IPOPT's where the Newton step from rest ended 2.7% and
     4.0% above on two (benchmarks/results/newton_staged_ur5_B_20.md); one compiled solve instead of
-    the three of :func:`_peak_only_start`. Returns (the full problem's ALMResult, evaluations (2,):
-    0 and the peak-only stage's Newton steps)."""
+    the three of :func:`_peak_only_start`. Returns (the full problem's ALMResult, inner iterations
+    (2,): 0 and the peak-only stage's Newton steps)."""
 
     def stage(x, rms_weight):
         r = _solve_alm(robot, layout, limits, W, d0, x, opts, rms_weight)
@@ -314,7 +314,7 @@ def _path_result(robot, limits, grid, sol: Solution, j: int, W) -> PathResult:
     reason = "" if cert.certified else f"{cert.worst} at {cert.worst_ratio:.4f} x its limit"
     return PathResult(traj.T, status, traj, cert, reason, converged, scale,
                       int(sol.outer_iterations[j]), int(sol.inner_iterations[j]),
-                      int(np.sum(sol.warm_start_evaluations[j])))
+                      int(np.sum(sol.warm_start_iterations[j])))
 
 
 def plan_chunks(
@@ -417,8 +417,8 @@ def plan(
     single = W.ndim == 2
     Wb = W[None] if single else W
     size = Wb.shape[0] if chunk_size is None else chunk_size
-    results = []
     options = alm.ALMOptions() if options is None else options
+    results = []
     for _, chunk in plan_chunks(robot, limits, Wb, intervals_per_segment, chunk_size=size, warm_start=warm_start,
                                 dtype=dtype, options=options, progress=progress, payload=payload):
         results.extend(chunk.paths)
