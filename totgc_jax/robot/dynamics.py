@@ -2,8 +2,7 @@
 
 All functions are pure and jit-compiled at this boundary, accept any leading
 batch shape ``(..., n)``, compute in the dtype of their inputs (float32 or
-float64) and are vmap- and grad-able. The joint loops are unrolled at trace time
-(a handful of joints): measured faster to differentiate than a lax.scan. Conventions are Pinocchio's: joint frames, spatial quantities
+float64) and are vmap- and grad-able. Conventions are Pinocchio's: joint frames, spatial quantities
 expressed in the local joint frame, ``tau = rnea(q, qd, qdd)``.
 
 The same Newton-Euler code runs on NumPy arrays in `inverse_dynamics64`, the float64
@@ -41,23 +40,16 @@ def _axis_rotation(xp, axis, angle):
     return xp.eye(3, dtype=axis.dtype) * c + s * K + (1.0 - c) * xp.outer(axis, axis)
 
 
+def _joint_pose(xp, R0, p0, a, revolute, q):
+    """Pose (R (..., 3, 3), p (..., 3)) of a joint's frame in its parent's at joint position q (...,):
+    placement (R0, p0) then a rotation about (revolute 1.0) or a translation along (0.0) axis a."""
+    return R0 @ _axis_rotation(xp, a, q * revolute), p0 + _mv(xp, R0, a * (q * (1.0 - revolute))[..., None])
+
+
 def _joint_transforms(xp, robot: Robot, q):
     """Per joint: pose (R, p) of joint i's frame in its parent's frame at configuration q."""
-    dt = q.dtype
-    out = []
-    for i, kind in enumerate(robot.joint_types):
-        R0 = xp.asarray(robot.placement_R[i], dt)
-        p0 = xp.asarray(robot.placement_p[i], dt)
-        a = xp.asarray(robot.axis[i], dt)
-        qi = q[..., i]
-        if kind == PRISMATIC:
-            R = xp.broadcast_to(R0, qi.shape + (3, 3))
-            p = p0 + _mv(xp, R0, a * qi[..., None])
-        else:
-            R = R0 @ _axis_rotation(xp, a, qi)
-            p = xp.broadcast_to(p0, qi.shape + (3,))
-        out.append((R, p))
-    return out
+    R0, p0, a, revolute = _joint_parameters(xp, robot, q.dtype)[:4]
+    return [_joint_pose(xp, R0[i], p0[i], a[i], revolute[i], q[..., i]) for i in range(robot.n)]
 
 
 def _check(robot: Robot, *arrays):
@@ -88,59 +80,75 @@ def inverse_dynamics64(robot: Robot, q, qd, qdd) -> np.ndarray:
     return _rnea(np, robot, q, qd, qdd, True)
 
 
+def _joint_parameters(xp, robot: Robot, dt):
+    """Per-joint constants stacked over the joints: placement (n, 3, 3), (n, 3), axis (n, 3), revolute
+    (n,) 1.0 or 0.0 (prismatic), mass (n,), centre of mass (n, 3), inertia at the centre of mass
+    (n, 3, 3). The inertial ones may be traced (a payload's, robot/payload.py)."""
+    revolute = xp.asarray([0.0 if k == PRISMATIC else 1.0 for k in robot.joint_types], dt)
+    R0, p0, a = (xp.asarray(x, dt) for x in (robot.placement_R, robot.placement_p, robot.axis))
+    return (R0, p0, a, revolute) + tuple(xp.asarray(x, dt) for x in (robot.mass, robot.com, robot.inertia))
+
+
+def _forward(xp, parent, joint, q, qd, qdd):
+    """Newton-Euler forward step of one joint: the parent's motion (w, v, dw, dv) (..., 3) each, in its
+    frame, to this joint's, and this body's (f, t) at the joint origin, in its frame; with the joint's
+    pose (R, p) in its parent's frame. q, qd, qdd (...,): this joint's."""
+    R0, p0, a, revolute, m, c, Ic = joint
+    wp, vp, dwp, dvp = parent
+    R, p = _joint_pose(xp, R0, p0, a, revolute, q)
+    sw, sv = a * revolute, a * (1.0 - revolute)  # motion subspace S = (sw, sv)
+    qd, qdd = qd[..., None], qdd[..., None]
+    w, v = _mtv(xp, R, wp), _mtv(xp, R, vp + xp.cross(wp, p))
+    dw = _mtv(xp, R, dwp) + sw * qdd + xp.cross(w, sw * qd)
+    dv = _mtv(xp, R, dvp + xp.cross(dwp, p)) + sv * qdd + xp.cross(w, sv * qd) + xp.cross(v, sw * qd)
+    w, v = w + sw * qd, v + sv * qd
+    # body force f = I a + v x* I v, with I the spatial inertia at the joint origin
+    h_lin = m[..., None] * (v + xp.cross(w, c))
+    h_ang = _mv(xp, Ic, w) + xp.cross(c, h_lin)
+    a_lin = m[..., None] * (dv + xp.cross(dw, c))
+    a_ang = _mv(xp, Ic, dw) + xp.cross(c, a_lin)
+    return (w, v, dw, dv), (R, p, a_lin + xp.cross(w, h_lin), a_ang + xp.cross(w, h_ang) + xp.cross(v, h_lin))
+
+
+def _backward(xp, child, body, a, revolute):
+    """Newton-Euler backward step: this body's force (f, t) plus its children's ``child`` (in its frame)
+    -> the force passed to the parent (in the parent's frame) and the joint torque (...,)."""
+    R, p, f, t = body
+    f, t = f + child[0], t + child[1]
+    tau = xp.sum(f * a * (1.0 - revolute) + t * a * revolute, axis=-1)
+    fp = _mv(xp, R, f)
+    return (fp, _mv(xp, R, t) + xp.cross(p, fp)), tau
+
+
 def _rnea(xp, robot: Robot, q, qd, qdd, gravity: bool):
-    """Newton-Euler on arrays of module xp (jax.numpy or numpy) of one dtype, broadcast to (..., n)."""
+    """Newton-Euler on arrays of module xp (jax.numpy or numpy) of one dtype, broadcast to (..., n).
+
+    A serial chain in JAX runs as two ``lax.scan`` over the joints (a quarter of the unrolled program's
+    size, and as much less compile time for its derivatives); a tree, or NumPy, unrolls the same steps.
+    """
     dt = q.dtype
-    batch = q.shape[:-1]
+    batch, n = q.shape[:-1], robot.n
     zero = xp.zeros(batch + (3,), dt)
     g = xp.asarray(robot.gravity_vector, dt) if gravity else xp.zeros(3, dt)
-    X = _joint_transforms(xp, robot, q)
-    n = robot.n
-    w, v, dw, dv, f, t = [None] * n, [None] * n, [None] * n, [None] * n, [None] * n, [None] * n
+    base = (zero, zero, zero, xp.broadcast_to(-g, batch + (3,)))  # at rest, accelerating upwards at -g
+    params = _joint_parameters(xp, robot, dt)
+    if xp is jnp and robot.parents == tuple(range(-1, n - 1)):
+        joints = tuple(jnp.moveaxis(x, -1, 0) for x in (q, qd, qdd))
+        _, bodies = jax.lax.scan(lambda par, xs: _forward(jnp, par, xs[0], *xs[1]), base, (params, joints))
+        _, tau = jax.lax.scan(lambda ch, xs: _backward(jnp, ch, xs[0], *xs[1]), (zero, zero),
+                              (bodies, (params[2], params[3])), reverse=True)
+        return jnp.moveaxis(tau, 0, -1)
+    motion, bodies = [None] * n, [None] * n
     for i in range(n):
-        R, p = X[i]
         par = robot.parents[i]
-        if par < 0:  # base: at rest, accelerating upwards at -g (gravity trick)
-            wp, vp, dwp, dvp = zero, zero, zero, xp.broadcast_to(-g, batch + (3,))
-        else:
-            wp, vp, dwp, dvp = w[par], v[par], dw[par], dv[par]
-        # motion of the parent expressed in joint i's frame
-        wi = _mtv(xp, R, wp)
-        vi = _mtv(xp, R, vp + xp.cross(wp, p))
-        dwi = _mtv(xp, R, dwp)
-        dvi = _mtv(xp, R, dvp + xp.cross(dwp, p))
-        a = xp.asarray(robot.axis[i], dt)
-        qdi, qddi = qd[..., i : i + 1], qdd[..., i : i + 1]
-        if robot.joint_types[i] == PRISMATIC:
-            # S = (0, a): v += a qd; a += a qdd + w x a qd
-            dvi = dvi + a * qddi + xp.cross(wi, a * qdi)
-            vi = vi + a * qdi
-        else:
-            # S = (a, 0): w += a qd; motion cross product v x S qd
-            dwi = dwi + a * qddi + xp.cross(wi, a * qdi)
-            dvi = dvi + xp.cross(vi, a * qdi)
-            wi = wi + a * qdi
-        w[i], v[i], dw[i], dv[i] = wi, vi, dwi, dvi
-        # body force f = I a + v x* I v, with I the spatial inertia at the joint origin
-        m = xp.asarray(robot.mass[i], dt)
-        c = xp.asarray(robot.com[i], dt)
-        Ic = xp.asarray(robot.inertia[i], dt)
-        h_lin = m * (vi + xp.cross(wi, c))
-        h_ang = _mv(xp, Ic, wi) + xp.cross(c, h_lin)
-        a_lin = m * (dvi + xp.cross(dwi, c))
-        a_ang = _mv(xp, Ic, dwi) + xp.cross(c, a_lin)
-        f[i] = a_lin + xp.cross(wi, h_lin)
-        t[i] = a_ang + xp.cross(wi, h_ang) + xp.cross(vi, h_lin)
-    tau = [None] * n
+        motion[i], bodies[i] = _forward(xp, base if par < 0 else motion[par], tuple(x[i] for x in params),
+                                        q[..., i], qd[..., i], qdd[..., i])
+    child, tau = [(zero, zero)] * n, [None] * n
     for i in reversed(range(n)):
-        a = xp.asarray(robot.axis[i], dt)
-        tau[i] = xp.sum((f[i] if robot.joint_types[i] == PRISMATIC else t[i]) * a, axis=-1)
+        up, tau[i] = _backward(xp, child[i], bodies[i], params[2][i], params[3][i])
         par = robot.parents[i]
         if par >= 0:
-            R, p = X[i]
-            fp = _mv(xp, R, f[i])
-            f[par] = f[par] + fp
-            t[par] = t[par] + _mv(xp, R, t[i]) + xp.cross(p, fp)
+            child[par] = (child[par][0] + up[0], child[par][1] + up[1])
     return xp.stack(tau, axis=-1)
 
 
