@@ -1,4 +1,4 @@
-"""Solver options against each other: T, status and evaluations of ``tg.plan`` on the same paths.
+"""Solver options against each other: T, status and inner iterations of ``tg.plan`` on the same paths.
 
     python benchmarks/solver_options.py --paths 0 1 2 3 4 5 --options '{"objective_rtol": 1e-6}' '{}'
 
@@ -52,6 +52,7 @@ def main(argv=None):
             out["runs"].append(dict(options=text, path=i, wall_s=time.perf_counter() - t0, T=r.T, status=r.status,
                                     converged=r.converged, worst_ratio=r.certificate.worst_ratio,
                                     outer=r.outer_iterations, inner=r.inner_iterations,
+                                    warm_start_inner=r.warm_start_iterations,
                                     gap_to_ipopt=(r.T / ipopt[i] - 1) if i in ipopt else None))
             print(out["runs"][-1], flush=True)
     out["machine_after"] = machine()
@@ -63,17 +64,18 @@ def main(argv=None):
           f"{', '.join(f'{x:.1f}' for x in out['machine']['load_average'])}, after "
           f"{', '.join(f'{x:.1f}' for x in out['machine_after']['load_average'])}",
           f"- reference: options {args.options[0]}", "",
-          "| options | path | T (s) | T vs reference | T vs IPOPT | status | converged | worst ratio | outer | evaluations "
+          "| options | path | T (s) | T vs reference | T vs IPOPT | status | converged | worst ratio | outer | inner (warm start) "
           "| wall (s) |",
           "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in out["runs"]:
         dT = 100 * (r["T"] - ref[r["path"]]["T"]) / ref[r["path"]]["T"]
         md.append(f"| `{r['options']}` | {r['path']} | {r['T']:.6f} | {dT:+.4f}% | {gap(r)} | {r['status']} | {r['converged']} | "
-                  f"{r['worst_ratio']:.6f} | {r['outer']} | {r['inner']} | {r['wall_s']:.1f} |")
+                  f"{r['worst_ratio']:.6f} | {r['outer']} | {r['inner']} ({r['warm_start_inner']}) | {r['wall_s']:.1f} |")
     md.append("")
     for text in args.options:
         runs = [r for r in out["runs"] if r["options"] == text]
-        md.append(f"- `{text}`: evaluations {sum(r['inner'] for r in runs)} in all, "
+        md.append(f"- `{text}`: inner iterations {sum(r['inner'] for r in runs)} in all "
+                  f"(+{sum(r['warm_start_inner'] for r in runs)} in warm-start stages), "
                   f"wall {sum(r['wall_s'] for r in runs):.0f} s, certified {sum(r['status'] == 'certified' for r in runs)}"
                   f"/{len(runs)}, converged {sum(r['converged'] for r in runs)}/{len(runs)}, "
                   f"max |T change| {max(abs(r['T'] / ref[r['path']]['T'] - 1) for r in runs) * 100:.4f}%"

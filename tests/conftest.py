@@ -1,11 +1,23 @@
-"""Shared fixtures: the UR5, a check that no test leaves float64 switched on globally, and the
-compiled programs of each test module released after it."""
+"""Shared fixtures: the UR5, a check that no test leaves float64 switched on globally, the
+compiled programs of each test module released after it, and one persistent compilation cache
+for the whole session."""
 import gc
+import os
+import tempfile
 
 import jax
 import pytest
 
 import totgc_jax as tg
+
+
+def pytest_configure(config):
+    """One fresh persistent compilation cache for the session, shared with the command-line, notebook
+    and Ray subprocesses (they inherit TOTGC_CACHE_DIR): a program compiled once, in any of them, or
+    before a module's programs were released, is loaded instead of compiled again."""
+    if "TOTGC_CACHE_DIR" not in os.environ:
+        os.environ["TOTGC_CACHE_DIR"] = tempfile.mkdtemp(prefix="totgc-test-cache-")
+    tg.enable_compilation_cache()
 
 
 @pytest.fixture(scope="module")

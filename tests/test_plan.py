@@ -175,13 +175,13 @@ def test_optimal_time_matches_ipopt(batch, robot, limits, paths):
         assert abs(p.T - ref.T) <= 0.005 * ref.T, (p.T, ref.T)
 
 
-@pytest.mark.parametrize("warm_start", [False, True])
-def test_newton_inner_step_reaches_the_same_time(batch, robot, limits, paths, warm_start):
-    """The Newton inner step (structured Gauss-Newton Hessian), from rest and from the peak-only stage,
-    certifies the optimum that L-BFGS with its warm start finds."""
+@pytest.mark.parametrize("inner, warm_start", [("newton", False), ("lbfgs", True)])
+def test_inner_steps_reach_the_same_time(batch, robot, limits, paths, inner, warm_start):
+    """The Newton step from rest, and L-BFGS with its warm-start stages, certify the optimum of the
+    default (the Newton step with its peak-only stage)."""
     from totgc_jax.solver.alm import ALMOptions
 
-    r = tg.plan(robot, limits, paths[0], K, warm_start=warm_start, options=ALMOptions(inner="newton"))
+    r = tg.plan(robot, limits, paths[0], K, warm_start=warm_start, options=ALMOptions(inner=inner))
     assert r.certified
     assert abs(r.T - batch[0].T) <= 1e-3 * batch[0].T
 

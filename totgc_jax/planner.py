@@ -161,14 +161,17 @@ class Solution(NamedTuple):
     warm_start_iterations: jax.Array  # (B, 2) inner iterations of the coarse and full-grid peak-only stages (0: skipped)
 
 
-def _solve_alm(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALMOptions, rms_weight=1.0) -> alm.ALMResult:
+def _solve_alm(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALMOptions, rms_weight=1.0,
+               outer_iterations=None, multipliers0=None) -> alm.ALMResult:
     """The augmented-Lagrangian solve of one path's NLP (``layout``, waypoints W) from x0, its RMS rows
-    times ``rms_weight`` (0: the peak-only problem, with the same shapes)."""
+    times ``rms_weight`` (0: the peak-only problem, with the same shapes), in at most
+    ``outer_iterations`` outer iterations (default ``opts.outer_iterations``), from multipliers
+    ``multipliers0`` (default 0)."""
     f = lambda x: nlp.objective(layout, x, W, d0, limits)
     g = lambda x, temp: nlp.constraint_values(layout, x, W, d0, robot, limits, temp, rms_weight)
     d = lambda x, lam, rho, temp, width: hessian.merit_derivatives(layout, x, W, d0, robot, limits, temp, lam, rho,
                                                                    hessian.COUPLED_ROWS, width, rms_weight)
-    return alm.solve(f, g, x0, opts, d)
+    return alm.solve(f, g, x0, opts, d, outer_iterations, multipliers0)
 
 
 def _peak_only_start(robot, limits, W, d0, grid: Grid, opts: alm.ALMOptions, full_grid: bool):
@@ -197,18 +200,25 @@ def _peak_only_start(robot, limits, W, d0, grid: Grid, opts: alm.ALMOptions, ful
 
 
 def _solve_in_stages(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALMOptions):
-    """The peak-only problem from x0, then the full one from its solution, by one compiled solve (a scan
-    over the RMS rows' weight, 0 then 1): the Newton step's warm start. On the first 20 set-B paths of
+    """The peak-only problem from x0 (``opts.warm_start_outer_iterations`` outer iterations), then the full
+    one from its solution and multipliers, by one compiled solve (a scan over the RMS rows' weight, 0 then
+    1): the Newton step's warm start. Starting from the stage's multipliers instead of 0 took 567
+    instead of 698 steps on 6 set-B paths, T 0.0000-0.023% shorter, and 699 instead of 671 on 6 set-A
+    paths, T within 0.0001% (two outer iterations in the stage; one _solve_batch call per path, paths
+    0-5 of benchmarks/planner_vs_ipopt.py). On the first 20 set-B paths of
     10 waypoints it found T within 0.121% of IPOPT's where the Newton step from rest ended 2.7% and
     4.0% above on two (benchmarks/results/newton_staged_ur5_B_20.md); one compiled solve instead of
     the three of :func:`_peak_only_start`. Returns (the full problem's ALMResult, inner iterations
     (2,): 0 and the peak-only stage's Newton steps)."""
 
-    def stage(x, rms_weight):
-        r = _solve_alm(robot, layout, limits, W, d0, x, opts, rms_weight)
-        return r.x, r
+    def stage(start, args):
+        (x, lam), (rms_weight, outer_iterations) = start, args
+        r = _solve_alm(robot, layout, limits, W, d0, x, opts, rms_weight, outer_iterations, lam)
+        return (r.x, r.multipliers), r
 
-    _, rs = jax.lax.scan(stage, x0, jnp.asarray([0.0, 1.0], W.dtype))
+    stages = (jnp.asarray([0.0, 1.0], W.dtype), jnp.asarray([opts.warm_start_outer_iterations, opts.outer_iterations]))
+    m = jax.eval_shape(lambda x: nlp.constraint_values(layout, x, W, d0, robot, limits, 1.0), x0).shape[0]
+    _, rs = jax.lax.scan(stage, (x0, jnp.zeros(m, x0.dtype)), stages)
     return jax.tree_util.tree_map(lambda a: a[1], rs), jnp.stack([jnp.zeros_like(rs.inner_iterations[0]),
                                                                   rs.inner_iterations[0]])
 

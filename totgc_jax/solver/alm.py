@@ -81,6 +81,11 @@ class ALMOptions(NamedTuple):
     # T 0.02-3.4% shorter (benchmarks/results/solver_options.md); 40 gave 0.02-0.15% shorter T
     # than 20 for 23% more evaluations on 3 paths (benchmarks/results/opt_probe1.md)
     memory: int = 20
+    # outer iterations of the Newton step's peak-only stage (warm_start=True), which only gives the full problem
+    # its start: on 6 ur5 paths per set of 10 waypoints, 2 instead of the whole anneal (6-9) took 939 / 915
+    # instead of 1159 / 1184 Newton steps in all (sets B / A), T within 0.009% (3: 972 / 1010;
+    # benchmarks/results/stage_outer_iterations_{A,B}.md)
+    warm_start_outer_iterations: int = 2
 
 
 class ALMResult(NamedTuple):
@@ -95,11 +100,13 @@ class ALMResult(NamedTuple):
 
 
 def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALMOptions(),
-          merit_derivatives: Callable = None) -> ALMResult:
+          merit_derivatives: Callable = None, outer_iterations=None, multipliers0=None) -> ALMResult:
     """Solve min objective(x) s.t. constraints(x, temperature) <= 0 from x0 (flat vector).
 
     merit_derivatives(x, lam, rho, temperature, width) -> (value, gradient, Hessian) of the merit (the
     module docstring, max(0, .) smoothed over ``width`` in g), for ``opts.inner == "newton"``.
+    outer_iterations: at most this many outer iterations (int, may be traced; default
+    ``opts.outer_iterations``). multipliers0: the multipliers to start from (m,) (default 0).
     """
     if opts.inner not in ("lbfgs", "newton"):
         raise ValueError(f"ALMOptions.inner must be 'lbfgs' or 'newton', got {opts.inner!r}")
@@ -108,6 +115,7 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
     smoothing = opts.penalty_width if opts.penalty_width is not None else (0.1 if newton else 0.0)
     decay = opts.temperature_decay if opts.temperature_decay is not None else (0.25 if newton else 0.5)
     m = jax.eval_shape(constraints, x0, jnp.asarray(opts.temperature0, dt)).shape[0]
+    max_outer = opts.outer_iterations if outer_iterations is None else outer_iterations
 
     def temperature(k):
         return jnp.maximum(opts.temperature0 * decay ** k.astype(dt), opts.temperature_min).astype(dt)
@@ -146,10 +154,10 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
         return jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), carry, new)
 
     def keep_going(carry):
-        return ~carry[5] & (carry[6] < opts.outer_iterations)
+        return ~carry[5] & (carry[6] < max_outer)
 
     start = Memory.empty(x0.shape[0], dt, opts.memory) if opts.inner == "lbfgs" else jnp.asarray(NEWTON_SHIFT0, dt)
-    init = (x0, jnp.zeros(m, dt), jnp.asarray(opts.rho0, dt), jnp.asarray(jnp.inf, dt),
+    init = (x0, jnp.zeros(m, dt) if multipliers0 is None else multipliers0, jnp.asarray(opts.rho0, dt), jnp.asarray(jnp.inf, dt),
             objective(x0), jnp.asarray(False), jnp.asarray(0), jnp.asarray(0), jnp.asarray(jnp.inf, dt), start)
     x, lam, rho, _, f, done, k, n_inner, viol, _ = jax.lax.while_loop(keep_going, outer, init)
     return ALMResult(x, lam, f, viol, done, k, n_inner, temperature(jnp.maximum(k - 1, 0)))
