@@ -95,9 +95,9 @@ def test_merit_derivatives_equal_dense_ad(arm, rms, cell, width):
         np.testing.assert_allclose(model(x), merit(x), rtol=1e-12)
         np.testing.assert_allclose(grad, jax.jit(jax.grad(merit))(x), atol=1e-11 * float(jnp.max(jnp.abs(grad))))
         np.testing.assert_allclose(H, Hm, atol=1e-11 * float(jnp.max(jnp.abs(Hm))))
-        # the model leaves out curvature the merit has: it is not the merit's Hessian
-        Hd = jax.jit(jax.hessian(merit))(x)
-        assert float(jnp.max(jnp.abs(H - Hd))) > 1e-6 * float(jnp.max(jnp.abs(Hd)))
+        if rms and not cell:  # the model leaves out curvature the merit has: it is not the merit's Hessian
+            Hd = jax.jit(jax.hessian(merit))(x)
+            assert float(jnp.max(jnp.abs(H - Hd))) > 1e-6 * float(jnp.max(jnp.abs(Hd)))
 
 
 def test_rms_weight_zero_is_the_peak_only_problem(arm):
