@@ -7,8 +7,7 @@ expressed in the local joint frame, ``tau = rnea(q, qd, qdd)``.
 
 The same Newton-Euler code runs on NumPy arrays in `inverse_dynamics64`, the float64
 torque of the certifier, of trajectories and of the rest checks: nothing to compile (3-4 s of
-CPU per batch shape on a 2-core CPU), at about twice the compiled function's run time (UR5,
-17,408 states: 77 ms against 37 ms).
+CPU per batch shape on a 2-core CPU).
 """
 from __future__ import annotations
 
