@@ -122,8 +122,9 @@ def _backward(xp, child, body, a, revolute):
 def _rnea(xp, robot: Robot, q, qd, qdd, gravity: bool):
     """Newton-Euler on arrays of module xp (jax.numpy or numpy) of one dtype, broadcast to (..., n).
 
-    A serial chain in JAX runs as two ``lax.scan`` over the joints (a quarter of the unrolled program's
-    size, and as much less compile time for its derivatives); a tree, or NumPy, unrolls the same steps.
+    A serial chain in JAX runs as two ``lax.scan`` over the joints (less than half the unrolled
+    program; the ur5 solver compiles in half the time, each step as fast); a tree, or NumPy, unrolls
+    the same steps.
     """
     dt = q.dtype
     batch, n = q.shape[:-1], robot.n
