@@ -108,15 +108,11 @@ def _cumulative(h, f_cells, rest_start, rest_end, w, temperature):
 
 def _cumulative_at(t, L_ext, A, b_ext, F_ext, tau):
     """Smoothed cumulative integral (k, n) up to the free window edges t (k,): every cell before the
-    band around the located cell j in full, the band's cells over their smoothed overlaps (one
-    gather per band offset)."""
+    band around the located cell j in full, the band's 2 _BAND + 1 cells over their smoothed overlaps."""
     j = jnp.searchsorted(b_ext, t) - 1
-    F = F_ext[j - _BAND]
-    for offset in range(-_BAND, _BAND + 1):
-        c = j + offset
-        theta = _softclip(t - b_ext[c], L_ext[c], tau) / L_ext[c]
-        F = F + _partial_integrals(A[c], theta)
-    return F
+    c = j[:, None] + jnp.arange(-_BAND, _BAND + 1)  # (k, 2 _BAND + 1) the band's cells
+    theta = _softclip(t[:, None] - b_ext[c], L_ext[c], tau) / L_ext[c]
+    return F_ext[j - _BAND] + jnp.sum(_partial_integrals(A[c], theta), axis=1)
 
 
 def window_mean_squares(h, f_cells, rest_start, rest_end, w, temperature):
