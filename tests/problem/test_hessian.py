@@ -77,26 +77,36 @@ def test_merit_derivatives_equal_dense_ad(arm, rms, cell, width):
         limits = dataclasses.replace(limits, tool_speed=tg.ToolSpeed([None, 0.2], point=(0.0, 0.05, 0.1)))
     with jax.enable_x64(True):
         layout, W, d0, x, rng = _problem(robot, limits)
-        temp = 0.05
-        m = nlp.constraint_values(layout, x, W, d0, robot, limits, temp).shape[0]
-        lam = jnp.asarray(np.abs(rng.normal(size=m)) * 8.0)
-        rho = 10.0
-        merit, model = _model_merit(layout, x, W, d0, robot, limits, temp, lam, rho, width)
-        g = nlp.constraint_values(layout, x, W, d0, robot, limits, temp)
-        active = lam + rho * g > 0
+        temp, rho = 0.05, 10.0
+        g_of = lambda x: nlp.constraint_values(layout, x, W, d0, robot, limits, temp)
+        lam = jnp.asarray(np.abs(rng.normal(size=jax.eval_shape(g_of, x).shape[0])) * 8.0)
+
+        @jax.jit
+        def everything(x):  # one program: each jit would compile the shared pieces again
+            merit, model = _model_merit(layout, x, W, d0, robot, limits, temp, lam, rho, width)
+            out = dict(zip(("value", "grad", "H"), hessian.merit_derivatives(
+                layout, x, W, d0, robot, limits, temp, lam, rho, 10_000, width=width)))
+            out.update(g=g_of(x), merit=merit(x), model=model(x), merit_grad=jax.grad(merit)(x),
+                       model_H=jax.hessian(model)(x))
+            if rms and not cell:
+                out["merit_H"] = jax.hessian(merit)(x)
+            if cell:
+                out["tool"] = nlp.tool_speed_values(robot, nlp.states(layout, x, W, d0, limits), limits)
+            return out
+
+        r = everything(x)
+        active = lam + rho * r["g"] > 0
         assert int(active.sum()) >= 5 and (not rms or bool(active[-2 * (8 * 6 + 1) * robot.n:].any()))
         if cell:
-            tool = nlp.tool_speed_values(robot, nlp.states(layout, x, W, d0, limits), limits)
+            tool = r["tool"]
             assert tool.shape == (6 * 9,) and bool(jnp.any(tool[27:] > 0)) and bool(jnp.all(tool[:27] < 0))
-        value, grad, H = jax.jit(lambda x: hessian.merit_derivatives(layout, x, W, d0, robot, limits, temp, lam, rho,
-                                                                    10_000, width=width))(x)
-        Hm = jax.jit(jax.hessian(model))(x)
-        np.testing.assert_allclose(value, merit(x), rtol=1e-12)
-        np.testing.assert_allclose(model(x), merit(x), rtol=1e-12)
-        np.testing.assert_allclose(grad, jax.jit(jax.grad(merit))(x), atol=1e-11 * float(jnp.max(jnp.abs(grad))))
+        grad, H, Hm = r["grad"], r["H"], r["model_H"]
+        np.testing.assert_allclose(r["value"], r["merit"], rtol=1e-12)
+        np.testing.assert_allclose(r["model"], r["merit"], rtol=1e-12)
+        np.testing.assert_allclose(grad, r["merit_grad"], atol=1e-11 * float(jnp.max(jnp.abs(grad))))
         np.testing.assert_allclose(H, Hm, atol=1e-11 * float(jnp.max(jnp.abs(Hm))))
         if rms and not cell:  # the model leaves out curvature the merit has: it is not the merit's Hessian
-            Hd = jax.jit(jax.hessian(merit))(x)
+            Hd = r["merit_H"]
             assert float(jnp.max(jnp.abs(H - Hd))) > 1e-6 * float(jnp.max(jnp.abs(Hd)))
 
 
@@ -108,16 +118,17 @@ def test_rms_weight_zero_is_the_peak_only_problem(arm):
     peak = limits.peak_only()
     with jax.enable_x64(True):
         layout, W, d0, x, rng = _problem(arm, limits)
-        n_peak = nlp.constraint_values(layout, x, W, d0, arm, peak, 0.05).shape[0]
-        m = nlp.constraint_values(layout, x, W, d0, arm, limits, 0.05).shape[0]
+        rows = lambda lim, **kw: (lambda x: nlp.constraint_values(layout, x, W, d0, arm, lim, 0.05, **kw))
+        n_peak, m = (jax.eval_shape(rows(lim), x).shape[0] for lim in (peak, limits))
         lam = jnp.asarray(np.abs(rng.normal(size=m)) * 8.0)
-        off = hessian.merit_derivatives(layout, x, W, d0, arm, limits, 0.05, lam, 10.0, 64, rms_weight=0.0)
-        ref = hessian.merit_derivatives(layout, x, W, d0, arm, peak, 0.05, lam[:n_peak], 10.0, 64)
+        off, ref, g = jax.jit(lambda x: (
+            hessian.merit_derivatives(layout, x, W, d0, arm, limits, 0.05, lam, 10.0, 64, rms_weight=0.0),
+            hessian.merit_derivatives(layout, x, W, d0, arm, peak, 0.05, lam[:n_peak], 10.0, 64),
+            rows(limits, rms_weight=0.0)(x)))(x)
         rms_lam = jnp.sum(lam[n_peak:] ** 2) / (2 * 10.0)  # max(0, lam)^2 - lam^2 of the switched-off rows: 0
         np.testing.assert_allclose(off[0], ref[0], rtol=1e-12, atol=1e-12 * float(rms_lam))
         for a, b in zip(off[1:], ref[1:]):
             np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(b))))
-        g = nlp.constraint_values(layout, x, W, d0, arm, limits, 0.05, rms_weight=0.0)
         assert bool(jnp.all(g[n_peak:] == 0.0)) and bool(jnp.any(g[:n_peak] != 0.0))
 
 
