@@ -1,7 +1,11 @@
-"""JAX's persistent compilation cache for the planner's compiled programs."""
+"""The planner's programs kept across processes: JAX's persistent compilation cache for the compiled
+programs, and the traced and lowered programs themselves (``jax.export``) beside it."""
 from __future__ import annotations
 
+import hashlib
 import os
+import tempfile
+from pathlib import Path
 
 
 def enable_compilation_cache() -> str:
@@ -9,9 +13,9 @@ def enable_compilation_cache() -> str:
 
     The folder is ``$TOTGC_CACHE_DIR`` if set, else ``~/.cache/totgc_jax/jax`` (under
     ``$XDG_CACHE_HOME`` when set). A later process planning the same problem shape (number of
-    waypoints, intervals per segment, batch size, RMS keys) loads the compiled solver from there
-    instead of compiling it again (tens of seconds to minutes on a small CPU). The CLI calls it
-    on start; call it once from Python before the first `totgc_jax.plan`.
+    waypoints, intervals per segment, batch size, RMS keys) loads the solver from there instead
+    of tracing and compiling it again (tens of seconds on a small CPU). The CLI calls it on start;
+    call it once from Python before the first `totgc_jax.plan`.
 
     Returns:
         The cache folder (str).
@@ -24,3 +28,61 @@ def enable_compilation_cache() -> str:
     jax.config.update("jax_compilation_cache_dir", folder)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     return folder
+
+
+_SOURCE_DIGEST = []  # the package's source, hashed once per process
+_LOADED = {}  # key -> the jitted call of an exported program, once per process
+
+
+def _source_digest() -> str:
+    if not _SOURCE_DIGEST:
+        h = hashlib.sha256()
+        for path in sorted(Path(__file__).parent.rglob("*.py")):
+            h.update(path.read_bytes())
+        _SOURCE_DIGEST.append(h.hexdigest())
+    return _SOURCE_DIGEST[0]
+
+
+def _folder():
+    """The compilation cache's folder, None while it is off."""
+    import jax
+
+    return jax.config.jax_compilation_cache_dir
+
+
+def exported_call(name: str, fn, static: tuple, *args) -> list:
+    """The leaves of ``fn(*args)``, its program traced once per problem shape and kept on disk.
+
+    ``fn`` is a pure function of the array pytrees ``args``; ``static`` whatever else its program
+    depends on (options, grid). With the compilation cache on (:func:`enable_compilation_cache`),
+    the program is exported (``jax.export``) to the cache folder the first time, keyed by ``name``,
+    ``static``, the arguments' structure, shapes and dtypes, the platform, and the versions of JAX
+    and of this package's source; a later process loads it instead of tracing ``fn`` again (seconds
+    for the solver), and its compiled code from the compilation cache. Without the cache, or with
+    traced arguments (``fn`` under a transformation), it calls ``fn``.
+    """
+    import jax
+
+    leaves, tree = jax.tree_util.tree_flatten(args)
+    folder = _folder()
+    if not folder or any(isinstance(a, jax.core.Tracer) for a in leaves):
+        return jax.tree_util.tree_leaves(fn(*args))
+    leaves = [jax.numpy.asarray(a) for a in leaves]
+    key = hashlib.sha256(repr((name, static, str(tree), [(a.shape, str(a.dtype)) for a in leaves],
+                               jax.default_backend(), jax.__version__, _source_digest())).encode()).hexdigest()
+    call = _LOADED.get(key)
+    if call is None:
+        path = Path(folder) / "exported" / f"{name}-{key[:40]}.bin"
+        if path.exists():
+            exported = jax.export.deserialize(bytearray(path.read_bytes()))
+        else:
+            flat = jax.jit(lambda *xs: jax.tree_util.tree_leaves(fn(*jax.tree_util.tree_unflatten(tree, xs))))
+            exported = jax.export.export(flat)(*[jax.ShapeDtypeStruct(a.shape, a.dtype) for a in leaves])
+            data = exported.serialize()
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with tempfile.NamedTemporaryFile(dir=path.parent, delete=False) as f:  # whole file or none
+                f.write(data)
+            os.chmod(f.name, 0o644)
+            os.replace(f.name, path)
+        call = _LOADED[key] = jax.jit(exported.call)
+    return list(call(*leaves))

@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from . import diff as _diff
+from .cache import exported_call
 from .certify import Certificate, certify
 from .limits import Limits, LimitsError, check_positions, check_rest_feasible
 from .problem import hessian, nlp
@@ -309,9 +310,16 @@ def _solve_padded(robot, limits, W, grid, options, warm_start, dtype, size: int)
     size = -(-size // len(devices)) * len(devices)  # a multiple of the device count
     Wp = np.concatenate([W, np.repeat(W[:1], size - b, axis=0)]) if size > b else W
     mesh = jax.sharding.Mesh(np.array(devices), ("paths",)) if len(devices) > 1 else None
+    args = robot, limits, Wp, np.arange(Wp.shape[0]) < b
     with jax.enable_x64(dtype == jnp.float64):
-        sol = jax.device_get(_solve_batch(robot, limits, jnp.asarray(Wp, dtype), grid, options, warm_start, mesh,
-                                          np.arange(Wp.shape[0]) < b))
+        args = jax.tree_util.tree_map(jnp.asarray, args[:2]) + (jnp.asarray(Wp, dtype), jnp.asarray(args[3]))
+        if mesh is None:  # one device: the traced program kept on disk beside the compiled one
+            solve = lambda robot, limits, W, active: _solve_batch(robot, limits, W, grid, options, warm_start,
+                                                                  None, active)
+            sol = Solution(*exported_call("solve_batch", solve, (grid, options, warm_start), *args))
+        else:
+            sol = _solve_batch(*args[:3], grid, options, warm_start, mesh, args[3])
+        sol = jax.device_get(sol)
     return jax.tree_util.tree_map(lambda a: a[:b], sol)
 
 
