@@ -146,19 +146,21 @@ def part_jax(args, robot, limits, P):
     import jax
     import jax.numpy as jnp
 
-    from totgc_jax import planner
+    from totgc_jax import cache, planner
     from totgc_jax.problem.grid import Grid
     from totgc_jax.solver.alm import ALMOptions
 
-    cache = tempfile.mkdtemp(prefix="totgc_bench_cache_")
-    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_compilation_cache_dir", tempfile.mkdtemp(prefix="totgc_bench_cache_"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     grid = Grid.make(args.intervals, args.waypoints - 1)
     compile_s = {}
     with jax.enable_x64(True):
         for B in (args.paths, 1):
             t0 = time.perf_counter()
-            planner._solve_batch.lower(robot, limits, jnp.asarray(P[:B]), grid, ALMOptions(), True).compile()
+            # the program tg.plan calls: traced, exported and compiled into the cache (totgc_jax/cache.py)
+            call, leaves = cache.exported_program(*planner._exported_solver(grid, ALMOptions(), True), robot, limits,
+                                                  jnp.asarray(P[:B]), jnp.ones(B, bool))
+            call.lower(*leaves).compile()
             compile_s[B] = time.perf_counter() - t0
     print(f"compile: batch {compile_s[args.paths]:.1f}s, single {compile_s[1]:.1f}s", flush=True)
     # one path first: loads the solve from the cache and compiles the float64 rebuild and certifier

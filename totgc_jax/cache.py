@@ -63,16 +63,25 @@ def exported_call(name: str, fn, static: tuple, *args) -> list:
     """
     import jax
 
-    leaves, tree = jax.tree_util.tree_flatten(args)
-    folder = _folder()
-    if not folder or any(isinstance(a, jax.core.Tracer) for a in leaves):
+    if not _folder() or any(isinstance(a, jax.core.Tracer) for a in jax.tree_util.tree_leaves(args)):
         return jax.tree_util.tree_leaves(fn(*args))
+    call, leaves = exported_program(name, fn, static, *args)
+    return list(call(*leaves))
+
+
+def exported_program(name: str, fn, static: tuple, *args):
+    """(call, leaves): the jitted exported program of :func:`exported_call` (saved or loaded on the
+    first use in a process) and the arguments' leaves it takes; ``call.lower(*leaves).compile()``
+    compiles it ahead of time, into the compilation cache. Needs the compilation cache on."""
+    import jax
+
+    leaves, tree = jax.tree_util.tree_flatten(args)
     leaves = [jax.numpy.asarray(a) for a in leaves]
     key = hashlib.sha256(repr((name, static, str(tree), [(a.shape, str(a.dtype)) for a in leaves],
                                jax.default_backend(), jax.__version__, _source_digest())).encode()).hexdigest()
     call = _LOADED.get(key)
     if call is None:
-        path = Path(folder) / "exported" / f"{name}-{key[:40]}.bin"
+        path = Path(_folder()) / "exported" / f"{name}-{key[:40]}.bin"
         if path.exists():
             exported = jax.export.deserialize(bytearray(path.read_bytes()))
         else:
@@ -85,4 +94,4 @@ def exported_call(name: str, fn, static: tuple, *args) -> list:
             os.chmod(f.name, 0o644)
             os.replace(f.name, path)
         call = _LOADED[key] = jax.jit(exported.call)
-    return list(call(*leaves))
+    return call, leaves

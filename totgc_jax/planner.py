@@ -299,6 +299,15 @@ def _certify_or_repair(robot, limits, W, traj: Trajectory):
     return best[0], best[1], hi
 
 
+def _exported_solver(grid, options, warm_start):
+    """(name, fn, static) of the one-device batched solve for cache.exported_call: fn(robot, limits,
+    W, active) -> Solution."""
+    def solve(robot, limits, W, active):
+        return _solve_batch(robot, limits, W, grid, options, warm_start, None, active)
+
+    return "solve_batch", solve, (grid, options, warm_start)
+
+
 def _solve_padded(robot, limits, W, grid, options, warm_start, dtype, size: int) -> Solution:
     """Solve paths W (b, N+1, n), b <= size, as one call of fixed batch ``size``.
 
@@ -310,15 +319,12 @@ def _solve_padded(robot, limits, W, grid, options, warm_start, dtype, size: int)
     size = -(-size // len(devices)) * len(devices)  # a multiple of the device count
     Wp = np.concatenate([W, np.repeat(W[:1], size - b, axis=0)]) if size > b else W
     mesh = jax.sharding.Mesh(np.array(devices), ("paths",)) if len(devices) > 1 else None
-    args = robot, limits, Wp, np.arange(Wp.shape[0]) < b
     with jax.enable_x64(dtype == jnp.float64):
-        args = jax.tree_util.tree_map(jnp.asarray, args[:2]) + (jnp.asarray(Wp, dtype), jnp.asarray(args[3]))
+        W, active = jnp.asarray(Wp, dtype), jnp.asarray(np.arange(Wp.shape[0]) < b)
         if mesh is None:  # one device: the traced program kept on disk beside the compiled one
-            solve = lambda robot, limits, W, active: _solve_batch(robot, limits, W, grid, options, warm_start,
-                                                                  None, active)
-            sol = Solution(*exported_call("solve_batch", solve, (grid, options, warm_start), *args))
+            sol = Solution(*exported_call(*_exported_solver(grid, options, warm_start), robot, limits, W, active))
         else:
-            sol = _solve_batch(*args[:3], grid, options, warm_start, mesh, args[3])
+            sol = _solve_batch(robot, limits, W, grid, options, warm_start, mesh, active)
         sol = jax.device_get(sol)
     return jax.tree_util.tree_map(lambda a: a[:b], sol)
 
