@@ -2,6 +2,7 @@
 programs, and the traced and lowered programs themselves (``jax.export``) beside it."""
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import tempfile
@@ -30,17 +31,16 @@ def enable_compilation_cache() -> str:
     return folder
 
 
-_SOURCE_DIGEST = []  # the package's source, hashed once per process
 _LOADED = {}  # key -> the jitted call of an exported program, once per process
 
 
+@functools.lru_cache(maxsize=None)
 def _source_digest() -> str:
-    if not _SOURCE_DIGEST:
-        h = hashlib.sha256()
-        for path in sorted(Path(__file__).parent.rglob("*.py")):
-            h.update(path.read_bytes())
-        _SOURCE_DIGEST.append(h.hexdigest())
-    return _SOURCE_DIGEST[0]
+    """SHA-256 of the package's source files, once per process."""
+    h = hashlib.sha256()
+    for path in sorted(Path(__file__).parent.rglob("*.py")):
+        h.update(path.read_bytes())
+    return h.hexdigest()
 
 
 def _folder():
