@@ -84,7 +84,7 @@ def test_merit_derivatives_equal_dense_ad(arm, rms, cell, width):
         @jax.jit
         def everything(x):  # one program: each jit would compile the shared pieces again
             merit, model = _model_merit(layout, x, W, d0, robot, limits, temp, lam, rho, width)
-            out = dict(zip(("value", "grad", "H"), hessian.merit_derivatives(
+            out = dict(zip(("value", "grad", "H", "rows"), hessian.merit_derivatives(
                 layout, x, W, d0, robot, limits, temp, lam, rho, 10_000, width=width)))
             out.update(g=g_of(x), merit=merit(x), model=model(x), merit_grad=jax.grad(merit)(x),
                        model_H=jax.hessian(model)(x))
@@ -102,6 +102,7 @@ def test_merit_derivatives_equal_dense_ad(arm, rms, cell, width):
             assert tool.shape == (6 * 9,) and bool(jnp.any(tool[27:] > 0)) and bool(jnp.all(tool[:27] < 0))
         grad, H, Hm = r["grad"], r["H"], r["model_H"]
         np.testing.assert_allclose(r["value"], r["merit"], rtol=1e-12)
+        np.testing.assert_allclose(r["rows"], r["g"], rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(r["model"], r["merit"], rtol=1e-12)
         np.testing.assert_allclose(grad, r["merit_grad"], atol=1e-11 * float(jnp.max(jnp.abs(grad))))
         np.testing.assert_allclose(H, Hm, atol=1e-11 * float(jnp.max(jnp.abs(Hm))))
@@ -127,7 +128,8 @@ def test_rms_weight_zero_is_the_peak_only_problem(arm):
             rows(limits, rms_weight=0.0)(x)))(x)
         rms_lam = jnp.sum(lam[n_peak:] ** 2) / (2 * 10.0)  # max(0, lam)^2 - lam^2 of the switched-off rows: 0
         np.testing.assert_allclose(off[0], ref[0], rtol=1e-12, atol=1e-12 * float(rms_lam))
-        for a, b in zip(off[1:], ref[1:]):
+        np.testing.assert_allclose(off[3], g, rtol=1e-12, atol=1e-12)
+        for a, b in zip(off[1:3], ref[1:3]):
             np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(b))))
         assert bool(jnp.all(g[n_peak:] == 0.0)) and bool(jnp.any(g[:n_peak] != 0.0))
 

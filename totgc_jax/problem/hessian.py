@@ -74,7 +74,7 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
                       width=0.0, rms_weight=1.0):
     """Value, gradient (size,) and Gauss-Newton Hessian (size, size) of the merit at x (module
     docstring), max(0, .) smoothed over ``width`` (in g, alm.positive_part; the number 0: the PHR merit),
-    the RMS rows times ``rms_weight`` (as nlp.constraint_values)."""
+    and the constraint values g (m,) at x, the RMS rows times ``rms_weight`` (nlp.constraint_values)."""
     n, grid = layout.n, layout.grid
     m, N = grid.m, grid.N
     dt = x.dtype
@@ -202,7 +202,8 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
 
     if rms and coupled_rows > 0:  # zero at rms_weight 0 (the peak-only stage): skipped there
         H = jax.lax.cond(jnp.asarray(rms_weight) != 0, coupled, lambda H: H, H)
-    return value, grad, H[:size, :size]
+    g = jnp.concatenate([g_peak, g_rms]) if rms else g_peak
+    return value, grad, H[:size, :size], g
 
 
 def _states(P, dur, m) -> nlp.States:

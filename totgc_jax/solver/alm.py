@@ -104,7 +104,8 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
     """Solve min objective(x) s.t. constraints(x, temperature) <= 0 from x0 (flat vector).
 
     merit_derivatives(x, lam, rho, temperature, width) -> (value, gradient, Hessian) of the merit (the
-    module docstring, max(0, .) smoothed over ``width`` in g), for ``opts.inner == "newton"``.
+    module docstring, max(0, .) smoothed over ``width`` in g) and constraints(x, temperature), for
+    ``opts.inner == "newton"``.
     outer_iterations: at most this many outer iterations (int, may be traced; default
     ``opts.outer_iterations``). multipliers0: the multipliers to start from (m,) (default 0).
     """

@@ -48,19 +48,20 @@ def _factor(H, shift):
 def newton_minimize(value: Callable, derivatives: Callable, x0, max_iterations, gtol: float, shift0) -> NewtonResult:
     """Minimise a function from x0 with at most ``max_iterations`` Newton steps (may be traced).
 
-    value(x) -> (f, aux); derivatives(x) -> (f, gradient, Hessian). Stops when max |gradient| <= gtol.
+    value(x) -> (f, aux); derivatives(x) -> (f, gradient, Hessian, aux). Stops when max |gradient| <= gtol.
     """
     dt = x0.dtype
-    f0, aux0 = value(x0)
-    init = dict(x=x0, f=f0, aux=aux0, gnorm=jnp.asarray(jnp.inf, dt), shift=jnp.asarray(shift0, dt),
-                it=jnp.asarray(0), evals=jnp.asarray(1), stalled=jnp.asarray(False))
+    # f and aux at x are taken from derivatives(x) in the first step (nothing is returned for 0 steps)
+    aux0 = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(value, x0)[1])
+    init = dict(x=x0, f=jnp.asarray(jnp.inf, dt), aux=aux0, gnorm=jnp.asarray(jnp.inf, dt),
+                shift=jnp.asarray(shift0, dt), it=jnp.asarray(0), evals=jnp.asarray(0), stalled=jnp.asarray(False))
 
     def keep_going(st):
         return (st["it"] < max_iterations) & (st["gnorm"] > gtol) & ~st["stalled"]
 
     def step(st):
         x = st["x"]
-        f, g, H = derivatives(x)
+        f, g, H, aux = derivatives(x)
         gnorm = jnp.max(jnp.abs(g))
         shift, L = _factor(H, st["shift"])
         d = -jax.scipy.linalg.cho_solve((L, True), g)
@@ -76,13 +77,13 @@ def newton_minimize(value: Callable, derivatives: Callable, x0, max_iterations, 
             return dict(alpha=alpha, f=f_t, aux=aux_t, ok=ok, k=ls["k"] + 1)
 
         converged = gnorm <= gtol
-        ls = jax.lax.while_loop(backtrack, trial, dict(alpha=jnp.asarray(1.0, dt), f=f, aux=st["aux"],
+        ls = jax.lax.while_loop(backtrack, trial, dict(alpha=jnp.asarray(1.0, dt), f=f, aux=aux,
                                                        ok=converged, k=jnp.asarray(0)))
         take = ls["ok"] & ~converged
         full = ls["ok"] & (ls["k"] == 1)
         new_shift = jnp.clip(jnp.where(full, shift / 4.0, jnp.maximum(shift, 1e-8) * 4.0), MIN_SHIFT, MAX_SHIFT)
-        return dict(x=jnp.where(take, x + ls["alpha"] * d, x), f=jnp.where(take, ls["f"], st["f"]),
-                    aux=jax.tree_util.tree_map(lambda a, b: jnp.where(take, a, b), ls["aux"], st["aux"]),
+        return dict(x=jnp.where(take, x + ls["alpha"] * d, x), f=jnp.where(take, ls["f"], f),
+                    aux=jax.tree_util.tree_map(lambda a, b: jnp.where(take, a, b), ls["aux"], aux),
                     gnorm=gnorm, shift=new_shift.astype(dt), it=st["it"] + 1, evals=st["evals"] + ls["k"],
                     stalled=~ls["ok"] & ~converged)
 
