@@ -504,7 +504,8 @@ def _demo(args, timer) -> int:
           f"comparison.png, tables.txt")
     print(f"{total:.1f} s in all; compilation (tracing, XLA or loading from the cache "
           f"{jax.config.jax_compilation_cache_dir}) {timer.seconds:.1f} s summed over the threads; the two TOTG-C "
-          f"plans side by side {t_full:.1f} s and {t_peak:.1f} s (both include the solver's one compilation), "
+          f"plans side by side {t_full:.1f} s and {t_peak:.1f} s (both include the one compilation of the solver, "
+          f"or its load from the cache), "
           f"TOPP-RA {t_toppra:.1f} s beside them")
     return EXIT_OK
 

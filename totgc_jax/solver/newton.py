@@ -51,7 +51,7 @@ def newton_minimize(value: Callable, derivatives: Callable, x0, max_iterations, 
     value(x) -> (f, aux); derivatives(x) -> (f, gradient, Hessian, aux). Stops when max |gradient| <= gtol.
     """
     dt = x0.dtype
-    # f and aux at x are taken from derivatives(x) in the first step (nothing is returned for 0 steps)
+    # f and aux at x come from derivatives(x) in the first step (0 steps return f = inf and zero aux)
     aux0 = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(value, x0)[1])
     init = dict(x=x0, f=jnp.asarray(jnp.inf, dt), aux=aux0, gnorm=jnp.asarray(jnp.inf, dt),
                 shift=jnp.asarray(shift0, dt), it=jnp.asarray(0), evals=jnp.asarray(0), stalled=jnp.asarray(False))
