@@ -84,8 +84,8 @@ class ALMOptions(NamedTuple):
     # outer iterations of the Newton step's peak-only stage (warm_start=True), which only gives the full problem
     # its start: on 6 ur5 paths per set of 10 waypoints, 2 instead of the whole anneal (6-9) took 939 / 915
     # instead of 1159 / 1184 Newton steps in all (sets B / A), T within 0.009% (3: 972 / 1010;
-    # benchmarks/results/stage_outer_iterations_{A,B}.md); 1 instead of 2 took 745 / 844 instead of
-    # 811 / 943, T within 0.004% (benchmarks/results/stage_outer_iterations_1_{A,B}.md)
+    # benchmarks/results/stage_outer_iterations_{A,B}.md); 1 instead of 2 took 752 / 845 instead of
+    # 821 / 943, T within 0.004% (benchmarks/results/stage_outer_iterations_1_{A,B}.md)
     warm_start_outer_iterations: int = 1
 
 
