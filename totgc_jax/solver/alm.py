@@ -22,6 +22,8 @@ from .newton import newton_minimize
 
 #: the Newton step's Hessian shift at the first outer iteration
 NEWTON_SHIFT0 = 1e-4
+#: the Newton step's first penalty (ALMOptions.rho0 None)
+RHO0_NEWTON = 1.0
 
 
 def positive_part(t, width):
@@ -55,7 +57,11 @@ class ALMOptions(NamedTuple):
     # evaluations, while 450 at the minimum temperature instead did not (results/solver_ablation_B.md)
     anneal_inner_iterations: int = 300
     gtol: float = 1e-6  # an L-BFGS subproblem ends when |gradient| < gtol
-    rho0: float = 10.0
+    # the first penalty (None: RHO0_NEWTON for the Newton step, 10 for L-BFGS). On the first 20 ur5 paths of 10
+    # waypoints per set, the Newton step with rho0 10 / 1 / 0.3 took 2,430 / 2,007 / 1,980 steps in all on set B
+    # (median 121 / 90 / 86.5) and 3,081 / 3,084 / 3,639 on set A (median 150 / 141.5 / 168.5); T over IPOPT's,
+    # mean: +0.013% / +0.006% / -0.030% (B), +0.005% / +0.003% / +0.006% (A) (benchmarks/results/rho0_*.md)
+    rho0: Optional[float] = None
     rho_growth: float = 5.0
     rho_trigger: float = 0.5
     rho_max: float = 1e7
@@ -116,6 +122,7 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
     newton = opts.inner == "newton"
     smoothing = opts.penalty_width if opts.penalty_width is not None else (0.1 if newton else 0.0)
     decay = opts.temperature_decay if opts.temperature_decay is not None else (0.25 if newton else 0.5)
+    rho0 = opts.rho0 if opts.rho0 is not None else (RHO0_NEWTON if newton else 10.0)
     m = jax.eval_shape(constraints, x0, jnp.asarray(opts.temperature0, dt)).shape[0]
     max_outer = opts.outer_iterations if outer_iterations is None else outer_iterations
 
@@ -159,7 +166,7 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
         return ~carry[5] & (carry[6] < max_outer)
 
     start = Memory.empty(x0.shape[0], dt, opts.memory) if opts.inner == "lbfgs" else jnp.asarray(NEWTON_SHIFT0, dt)
-    init = (x0, jnp.zeros(m, dt) if multipliers0 is None else multipliers0, jnp.asarray(opts.rho0, dt), jnp.asarray(jnp.inf, dt),
+    init = (x0, jnp.zeros(m, dt) if multipliers0 is None else multipliers0, jnp.asarray(rho0, dt), jnp.asarray(jnp.inf, dt),
             objective(x0), jnp.asarray(False), jnp.asarray(0), jnp.asarray(0), jnp.asarray(jnp.inf, dt), start)
     x, lam, rho, _, f, done, k, n_inner, viol, _ = jax.lax.while_loop(keep_going, outer, init)
     return ALMResult(x, lam, f, viol, done, k, n_inner, temperature(jnp.maximum(k - 1, 0)))
