@@ -60,7 +60,8 @@ class ALMOptions(NamedTuple):
     # the first penalty (None: RHO0_NEWTON for the Newton step, 10 for L-BFGS). On the first 20 ur5 paths of 10
     # waypoints per set, the Newton step with rho0 10 / 1 / 0.3 took 2,430 / 2,007 / 1,980 steps in all on set B
     # (median 121 / 90 / 86.5) and 3,081 / 3,084 / 3,639 on set A (median 150 / 141.5 / 168.5); T over IPOPT's,
-    # mean: +0.013% / +0.006% / -0.030% (B), +0.005% / +0.003% / +0.006% (A) (benchmarks/results/rho0_*.md)
+    # mean: +0.013% / +0.006% / -0.030% (B), +0.005% / +0.003% / +0.006% (A) (benchmarks/results/rho0_*.md); on
+    # 3 set-A paths of 3 waypoints, 1 took 218 steps where 10 took 173 (T 0.002-0.004% shorter)
     rho0: Optional[float] = None
     rho_growth: float = 5.0
     rho_trigger: float = 0.5
