@@ -22,8 +22,6 @@ from .newton import newton_minimize
 
 #: the Newton step's Hessian shift at the first outer iteration
 NEWTON_SHIFT0 = 1e-4
-#: the Newton step's first penalty (ALMOptions.rho0 None)
-RHO0_NEWTON = 1.0
 
 
 def positive_part(t, width):
@@ -57,12 +55,10 @@ class ALMOptions(NamedTuple):
     # evaluations, while 450 at the minimum temperature instead did not (results/solver_ablation_B.md)
     anneal_inner_iterations: int = 300
     gtol: float = 1e-6  # an L-BFGS subproblem ends when |gradient| < gtol
-    # the first penalty (None: RHO0_NEWTON for the Newton step, 10 for L-BFGS). On the first 20 ur5 paths of 10
-    # waypoints per set, the Newton step with rho0 10 / 1 / 0.3 took 2,430 / 2,007 / 1,980 steps in all on set B
-    # (median 121 / 90 / 86.5) and 3,081 / 3,084 / 3,639 on set A (median 150 / 141.5 / 168.5); T over IPOPT's,
-    # mean: +0.013% / +0.006% / -0.030% (B), +0.005% / +0.003% / +0.006% (A) (benchmarks/results/rho0_*.md); on
-    # 3 set-A paths of 3 waypoints, 1 took 218 steps where 10 took 173 (T 0.002-0.004% shorter)
-    rho0: Optional[float] = None
+    # the first penalty. With the Newton step, 1 instead of 10 took 2,007 instead of 2,430 steps on the first 20 ur5
+    # set-B paths of 10 waypoints and 3,084 instead of 3,081 on set A (benchmarks/results/rho0_1_{A,B}.md), but 218
+    # instead of 173 on 3 set-A paths of 3 waypoints, and on tests/test_payload.py's path ended 0.43% above IPOPT's T
+    rho0: float = 10.0
     rho_growth: float = 5.0
     rho_trigger: float = 0.5
     rho_max: float = 1e7
@@ -123,7 +119,6 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
     newton = opts.inner == "newton"
     smoothing = opts.penalty_width if opts.penalty_width is not None else (0.1 if newton else 0.0)
     decay = opts.temperature_decay if opts.temperature_decay is not None else (0.25 if newton else 0.5)
-    rho0 = opts.rho0 if opts.rho0 is not None else (RHO0_NEWTON if newton else 10.0)
     m = jax.eval_shape(constraints, x0, jnp.asarray(opts.temperature0, dt)).shape[0]
     max_outer = opts.outer_iterations if outer_iterations is None else outer_iterations
 
@@ -167,7 +162,7 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
         return ~carry[5] & (carry[6] < max_outer)
 
     start = Memory.empty(x0.shape[0], dt, opts.memory) if opts.inner == "lbfgs" else jnp.asarray(NEWTON_SHIFT0, dt)
-    init = (x0, jnp.zeros(m, dt) if multipliers0 is None else multipliers0, jnp.asarray(rho0, dt), jnp.asarray(jnp.inf, dt),
+    init = (x0, jnp.zeros(m, dt) if multipliers0 is None else multipliers0, jnp.asarray(opts.rho0, dt), jnp.asarray(jnp.inf, dt),
             objective(x0), jnp.asarray(False), jnp.asarray(0), jnp.asarray(0), jnp.asarray(jnp.inf, dt), start)
     x, lam, rho, _, f, done, k, n_inner, viol, _ = jax.lax.while_loop(keep_going, outer, init)
     return ALMResult(x, lam, f, viol, done, k, n_inner, temperature(jnp.maximum(k - 1, 0)))
