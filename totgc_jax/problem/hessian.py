@@ -104,21 +104,22 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
     def rms_rows(qd2, tau2, dur):
         return rms_weight * nlp.rms_values(_states(P, dur, m), qd2, tau2, rest, limits, temperature)
 
-    def merit(P, dur):
-        st, tau = _states(P, dur, m), _torques(robot, P)
-        value = nlp.objective_of_durations(dur, d0) + _phr(lam_peak, rho, nlp.peak_values(st, tau, limits, robot), width)
-        if rms:
-            value = value + _phr(lam_rms, rho, rms_rows(P[..., n:2 * n] ** 2, tau**2, dur), width)
-        return value
-
-    value, (cP, cdur) = jax.value_and_grad(merit, argnums=(0, 1))(P, dur)
-    value = value - jnp.sum(lam**2) / (2.0 * rho)
+    # the merit and its gradient from one pass through each part: the torques, the peak rows, the RMS rows
     tau, torque_vjp = jax.vjp(lambda P: _torques(robot, P), P)  # the torques, and their reverse pass below
     qd2, tau2 = P[..., n:2 * n] ** 2, tau**2
+    g_peak, peak_vjp = jax.vjp(lambda P, dur, tau: nlp.peak_values(_states(P, dur, m), tau, limits, robot), P, dur, tau)
+    mu_peak, a_peak = _weights(lam_peak + rho * g_peak, rho, width)
+    objective, d_objective = jax.value_and_grad(nlp.objective_of_durations)(dur, d0)
+    value = objective + _phr(lam_peak, rho, g_peak, width) - jnp.sum(lam**2) / (2.0 * rho)
+    cP, cdur, c_torque = peak_vjp(mu_peak)  # the merit's gradient in P, the durations and the torques
+    cdur = cdur + d_objective
     if rms:
         g_rms, rms_vjp = jax.vjp(rms_rows, qd2, tau2, dur)
         mu_rms, a_rms = _weights(lam_rms + rho * g_rms, rho, width)
-        c_qd, c_tau, _ = rms_vjp(mu_rms)  # d(mu . g_rms)/d(x^2) at the nodes (M, 9, n)
+        c_qd, c_tau, c_dur = rms_vjp(mu_rms)  # d(mu . g_rms)/d(x^2) at the nodes (M, 9, n)
+        value = value + _phr(lam_rms, rho, g_rms, width)
+        cdur, c_torque = cdur + c_dur, c_torque + 2.0 * tau * c_tau
+        cP = cP.at[..., n:2 * n].add(2.0 * P[..., n:2 * n] * c_qd)
     else:
         c_qd = c_tau = jnp.zeros((grid.M, 9, n), dt)
     st_fixed = _states(P, dur, m)
@@ -126,9 +127,6 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
     def peaks(P, tau):
         st = st_fixed._replace(q=P[..., :n], qd=P[..., n:2 * n], u=P[:, 0, 2 * n:])
         return nlp.peak_values(st, tau, limits, robot)
-
-    g_peak = peaks(P, tau)
-    mu_peak, a_peak = _weights(lam_peak + rho * g_peak, rho, width)
 
     def local(P, tau):  # the node-separable part of the merit's second-order model, h fixed
         g = peaks(P, tau)
@@ -145,6 +143,7 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
     # a node's torque reads that node alone: n reverse passes, each with joint k's cotangent at every node
     Jrows = jax.lax.map(lambda k: torque_vjp(jnp.zeros_like(tau).at[..., k].set(1.0))[0], jnp.arange(n))
     J_tau = jnp.moveaxis(Jrows, 0, -2)  # (M, 9, n, 3n)
+    cP = cP + jnp.einsum("mjnb,mjn->mjb", J_tau, c_torque)
     # every row reads P or a torque, and a torque row one torque: the curvature in the torques is
     # diagonal, one Hessian-vector product with a tangent of ones
     D = jax.jvp(lambda t: jax.grad(local, argnums=1)(P, t), (tau,), (jnp.ones_like(tau),))[1]
