@@ -154,3 +154,13 @@ def test_segment_states_hit_the_waypoints(robot):
         q, qd = nlp.knots(nlp.states(layout, x, W, d0, limits))
         np.testing.assert_allclose(q[layout.grid.waypoint_index], W, atol=1e-12)
         np.testing.assert_allclose(qd[jnp.asarray([0, -1])], 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("size, k", [(40, 40), (1000, 64), (38_017, 64), (38_017, 1)])
+def test_largest_rows_are_those_of_top_k(size, k):
+    """hessian._largest (top_k over the blocks with the largest maxima) picks the k largest entries, ties too."""
+    rng = np.random.default_rng(size)
+    for t in (rng.normal(size=size), np.round(rng.normal(size=size), 1)):  # the second with many ties
+        picked = np.asarray(jax.jit(lambda t: hessian._largest(t, k))(jnp.asarray(t)))
+        assert len(set(picked.tolist())) == k
+        np.testing.assert_array_equal(np.sort(t[picked]), np.sort(t)[-k:])

@@ -163,7 +163,7 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
              + dh[:, :, None] * JSb[:, None, :] + b_h[:, None, None] * dh[:, :, None] * dh[:, None, :])
 
     def to_segments(cP, cdur):  # cotangents (N, m, 9, 3n) of P and (N,) of the durations -> (N, size_i)
-        cS, ch = jax.vmap(lambda S, h, c: jax.vjp(expand, S, h)[1](c))(S, h, cP)
+        cS, ch = jnp.einsum("ijab,imja->imb", T, cP), jnp.einsum("imja,imja->i", p, cP)  # expand's reverse pass
         return jnp.einsum("imas,ima->is", JS, cS) + (cdur + ch / m)[:, None] * Jdur
 
     # curvature of the state map, weighted by the merit's gradient in P and in the durations. For a
@@ -188,7 +188,7 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
     def coupled(H):  # Gauss-Newton term of the coupled rows with the largest lam + rho g
         t = lam_rms + rho * g_rms
         k = min(coupled_rows, t.shape[0])
-        _, rows = jax.lax.top_k(t, k)
+        rows = _largest(t, k)
         row = lambda qd2, tau2, dur, r: rms_weight * C.rms_row(limits, jnp.repeat(dur / m, m), qd2, tau2, rest[0],
                                                                rest[1], temperature, r)
         d_qd2, d_tau2, d_dur = jax.vmap(jax.grad(row, argnums=(0, 1, 2)), (None, None, None, 0))(qd2, tau2, dur, rows)
@@ -203,6 +203,18 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
         H = jax.lax.cond(jnp.asarray(rms_weight) != 0, coupled, lambda H: H, H)
     g = jnp.concatenate([g_peak, g_rms]) if rms else g_peak
     return value, grad, H[:size, :size], g
+
+
+def _largest(t, k: int, block: int = 32):
+    """Indices (k,) of the k largest entries of t (n,), k <= n: lax.top_k over the k blocks of ``block``
+    entries with the largest maxima (they hold the k largest entries), a sort of k * block entries instead of n."""
+    count = -(-t.shape[0] // block)
+    if count <= k:
+        return jax.lax.top_k(t, k)[1]
+    tb = jnp.pad(t, (0, count * block - t.shape[0]), constant_values=-jnp.inf).reshape(count, block)
+    _, blocks = jax.lax.top_k(jnp.max(tb, axis=1), k)
+    _, pick = jax.lax.top_k(tb[blocks].ravel(), k)
+    return (blocks[:, None] * block + jnp.arange(block)).ravel()[pick]
 
 
 def _states(P, dur, m) -> nlp.States:
