@@ -1,0 +1,86 @@
+"""Two commits' solve times on the same paths, alternated in one run: is this change faster?
+
+    python benchmarks/commit_ab.py --baseline 632470b --limit-set B --paths 0 1 2 3 --rounds 2
+
+Checks the baseline commit out into a temporary git worktree, then runs benchmarks/solver_options.py
+(default options) with each tree's package on PYTHONPATH, one process per tree and round, baseline
+first, alternating, each with its own fresh compilation cache. The times are ``tg.plan``'s per path
+after its compile; the ratio is the baseline's total over this tree's, per round and over all
+rounds. Writes benchmarks/results/<--name>.{json,md} (default commit_ab_<set>).
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from planner_vs_ipopt import machine, write_results  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _git(*args, cwd=ROOT) -> str:
+    return subprocess.run(["git", *args], cwd=cwd, check=True, capture_output=True, text=True).stdout.strip()
+
+
+def _run(tree: Path, args, out: Path, cache: str) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(tree), TOTGC_CACHE_DIR=cache)
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "solver_options.py"), "--limit-set", args.limit_set,
+           "--paths", *map(str, args.paths), "--name", str(out)]
+    subprocess.run(cmd, cwd=tree, env=env, check=True, capture_output=True)
+    return json.loads(out.with_suffix(".json").read_text())
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--baseline", required=True, help="the commit to compare this tree with")
+    ap.add_argument("--limit-set", choices=("A", "B"), default="B")
+    ap.add_argument("--paths", type=int, nargs="+", default=[0, 1, 2, 3])
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--name", default=None)
+    args = ap.parse_args(argv)
+    head = _git("rev-parse", "--short", "HEAD") + ("+dirty" if _git("status", "--porcelain", "--", "totgc_jax") else "")
+    base = _git("rev-parse", "--short", args.baseline)
+    out = dict(command="python benchmarks/commit_ab.py " + " ".join(sys.argv[1:] if argv is None else argv),
+               date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+               machine=machine(), trees={"baseline": base, "this": head}, rounds=[])
+    with tempfile.TemporaryDirectory() as tmp:
+        tree = Path(tmp) / "baseline"
+        _git("worktree", "add", "--detach", str(tree), base)
+        try:
+            for r in range(args.rounds):
+                for label, t in (("baseline", tree), ("this", ROOT)):
+                    res = _run(t, args, Path(tmp) / f"{label}_{r}", tempfile.mkdtemp(dir=tmp))
+                    out["rounds"].append(dict(round=r, tree=label, runs=res["runs"]))
+                    total = sum(x["wall_s"] for x in res["runs"])
+                    print(f"round {r} {label}: {total:.1f} s, steps {sum(x['inner'] + x['warm_start_inner'] for x in res['runs'])}",
+                          flush=True)
+        finally:
+            _git("worktree", "remove", "--force", str(tree))
+    out["machine_after"] = machine()
+    wall = lambda label, r=None: sum(x["wall_s"] for rd in out["rounds"] if rd["tree"] == label
+                                     and (r is None or rd["round"] == r) for x in rd["runs"])
+    md = [f"# This tree ({head}) against {base}: ur5 set {args.limit_set}, paths {args.paths}, 10 waypoints x 10 intervals", "",
+          f"- command: `{out['command']}`", f"- date: {out['date']}",
+          f"- machine: {out['machine']['cores']} cores, load average before "
+          f"{', '.join(f'{x:.1f}' for x in out['machine']['load_average'])}, after "
+          f"{', '.join(f'{x:.1f}' for x in out['machine_after']['load_average'])}", "",
+          "| round | tree | path | T (s) | status | Newton steps (stage) | wall (s) |", "|---|---|---|---|---|---|---|"]
+    for rd in out["rounds"]:
+        for x in rd["runs"]:
+            md.append(f"| {rd['round']} | {out['trees'][rd['tree']]} | {x['path']} | {x['T']:.6f} | {x['status']} | "
+                      f"{x['inner']} ({x['warm_start_inner']}) | {x['wall_s']:.2f} |")
+    md += [""] + [f"- round {r}: {wall('baseline', r):.1f} s against {wall('this', r):.1f} s, "
+                  f"{wall('baseline', r) / wall('this', r):.2f}x" for r in range(args.rounds)]
+    md.append(f"- all rounds: {wall('baseline'):.1f} s against {wall('this'):.1f} s, {wall('baseline') / wall('this'):.2f}x")
+    write_results(args.name or f"commit_ab_{args.limit_set}", out, md)
+
+
+if __name__ == "__main__":
+    main()
