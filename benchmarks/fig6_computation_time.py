@@ -37,7 +37,7 @@ def run_cell(robot, limits, w: int, k: int, paths: int, single: int, n_ipopt: in
     import jax.numpy as jnp
 
     import totgc_jax as tg
-    from totgc_jax import planner
+    from totgc_jax import cache, planner
     from totgc_jax.baselines.ipopt import solve_ipopt
     from totgc_jax.problem.grid import Grid
     from totgc_jax.solver.alm import ALMOptions
@@ -48,7 +48,10 @@ def run_cell(robot, limits, w: int, k: int, paths: int, single: int, n_ipopt: in
     with jax.enable_x64(True):
         for B in (paths, 1):
             t0 = time.perf_counter()
-            planner._solve_batch.lower(robot, limits, jnp.asarray(P[:B]), grid, ALMOptions(), True).compile()
+            # the program tg.plan calls: traced, exported and compiled into the cache (totgc_jax/cache.py)
+            call, leaves = cache.exported_program(*planner._exported_solver(grid, ALMOptions(), True), robot, limits,
+                                                  jnp.asarray(P[:B]), jnp.ones(B, bool))
+            call.lower(*leaves).compile()
             compile_s[B] = time.perf_counter() - t0
     tg.plan(robot, limits, P[0], k)  # cache load + certifier compile, not timed
     single_s = []
