@@ -5,7 +5,7 @@
 ur5, limit set ``--limit-set`` (default B) and the seeded paths of benchmarks/planner_vs_ipopt.py,
 10 waypoints, 10 intervals per segment, one path per ``tg.plan`` call (float64 solve, float64
 certificate). Each ``--options`` entry is a JSON object of ``ALMOptions`` fields ('{}': the
-defaults), and optionally "warm_start" (``tg.plan``'s: true, false or "coarse"); the first is the
+defaults), and optionally "warm_start" (``tg.plan``'s: true or false); the first is the
 reference of the comparison. T is also compared with IPOPT's where benchmarks/results/raw holds an
 IPOPT run of the path. Writes
 benchmarks/results/<--name>.{json,md} (default solver_options).
@@ -43,7 +43,7 @@ def main(argv=None):
                machine=machine(), runs=[])
     for text in args.options:
         fields = json.loads(text)
-        warm_start = fields.pop("warm_start", True)  # plan()'s warm_start: True, false or "coarse"
+        warm_start = fields.pop("warm_start", True)  # plan()'s warm_start: true or false
         options = ALMOptions(**fields)
         tg.plan(robot, limits, P[args.paths[0]], 10, options=options, warm_start=warm_start)  # compile, untimed
         for i in args.paths:

@@ -252,5 +252,5 @@ def test_gradient_descent_on_via_point_lowers_T(arm, limits, paths):
 
 def test_bad_warm_start_raises_under_grad(arm, limits, paths):
     """The differentiable path names a bad warm_start before it traces the solve."""
-    with jax.enable_x64(True), pytest.raises(ValueError, match="warm_start must be True, False or 'coarse'"):
+    with jax.enable_x64(True), pytest.raises(ValueError, match="warm_start must be True or False"):
         jax.grad(lambda W: jnp.sum(tg.plan(arm, limits, W, K, warm_start="full").T))(jnp.asarray(paths))

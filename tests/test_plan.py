@@ -153,16 +153,9 @@ def test_bad_intervals_raise(robot, limits, paths):
         tg.plan(robot, limits, paths[0], [4, 4, 4])
 
 
-def test_coarse_warm_start_certifies(batch, robot, limits, paths):
-    """The paper's warm start alone (no full-grid peak-only stage) reaches a certified plan of about the same T."""
-    r = tg.plan(robot, limits, paths[0], K, warm_start="coarse")
-    assert r.certified, r.reason
-    assert abs(r.T - batch[0].T) <= 0.01 * batch[0].T, (r.T, batch[0].T)
-
-
 def test_bad_warm_start_raises(robot, limits, paths):
     with pytest.raises(ValueError, match="warm_start"):
-        tg.plan(robot, limits, paths[0], K, warm_start="full")
+        tg.plan(robot, limits, paths[0], K, warm_start="coarse")
 
 
 def test_optimal_time_matches_ipopt(batch, robot, limits, paths):

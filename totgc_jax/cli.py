@@ -584,8 +584,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "executed carrying it, against the plan made with it. Without FILE the built-in "
                          f"{DEMO_PAYLOAD}: a 3 kg package from the pick (waypoint 1) to the place (waypoint 3)")
     sp.add_argument("--warm-start", action=argparse.BooleanOptionalAction, default=DEMO_WARM_START,
-                    help="start TOTG-C from the peak-only problem on a coarser grid (paper eq. 16; tg.plan's "
-                         "default). Off by default in the demo: it compiles faster without")
+                    help="start TOTG-C from the solution of the peak-only problem (tg.plan's default). "
+                         "Off by default in the demo: it compiles faster without")
     sp.set_defaults(func=cmd_demo)
     return p
 

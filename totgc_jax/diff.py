@@ -250,7 +250,7 @@ def _at_dtype(dtype, like, fn, *args):
     return _cast(hi, like), hi
 
 
-def _stage(grid: Grid, options: alm.ALMOptions, warm_start: Union[bool, str], wrt_robot: bool, dtype, robot, limits, W):
+def _stage(grid: Grid, options: alm.ALMOptions, warm_start: bool, wrt_robot: bool, dtype, robot, limits, W):
     """((Solution, Diagnostics, G), the same in ``dtype`` or None) of paths W (B, N+1, n): the solve
     and its KKT point.
 
@@ -270,7 +270,7 @@ def _stage(grid: Grid, options: alm.ALMOptions, warm_start: Union[bool, str], wr
 
 
 @functools.lru_cache(maxsize=None)
-def _staged(grid: Grid, options: alm.ALMOptions, warm_start: Union[bool, str], wrt_robot: bool):
+def _staged(grid: Grid, options: alm.ALMOptions, warm_start: bool, wrt_robot: bool):
     from . import planner  # planner dispatches to this module: import at call time
 
     def run(robot, limits, W):
@@ -685,7 +685,7 @@ def _prepare(robot: Robot, limits: Limits, W, intervals_per_segment):
 
 
 def plan(robot: Robot, limits: Limits, W, intervals_per_segment: Union[int, Sequence[int]] = 10, *,
-         warm_start: Union[bool, str] = True, options: alm.ALMOptions = GRADIENT_OPTIONS, dtype=jnp.float64,
+         warm_start: bool = True, options: alm.ALMOptions = GRADIENT_OPTIONS, dtype=jnp.float64,
          payload=None) -> DiffPlan:
     """Differentiable solve of one path (N+1, n) or a batch (B, N+1, n): a :class:`DiffPlan`.
 
@@ -715,7 +715,7 @@ def plan(robot: Robot, limits: Limits, W, intervals_per_segment: Union[int, Sequ
     return DiffPlan(robot, limits, Wb, layout, sol, diag, G, single, None if hi is None else hi[:2])
 
 
-def optimal_time(robot: Robot, limits: Limits, W, intervals_per_segment=10, *, warm_start: Union[bool, str] = True,
+def optimal_time(robot: Robot, limits: Limits, W, intervals_per_segment=10, *, warm_start: bool = True,
                  options: alm.ALMOptions = GRADIENT_OPTIONS, dtype=jnp.float64, payload=None):
     """T* (s) of path W (N+1, n) -> scalar, or a batch (B, N+1, n) -> (B,); differentiable (NaN
     gradient where the solve is not certified, see :func:`plan` and ``DiffPlan.status``)."""
@@ -738,7 +738,7 @@ class DiffSolution(NamedTuple):
 
 
 def solve_differentiable(robot: Robot, limits: Limits, W, intervals_per_segment=10, *, free: str = "nan",
-                         warm_start: Union[bool, str] = True, options: alm.ALMOptions = GRADIENT_OPTIONS,
+                         warm_start: bool = True, options: alm.ALMOptions = GRADIENT_OPTIONS,
                          dtype=jnp.float64, payload=None) -> DiffSolution:
     """T* and the knot trajectory (t, q, qd, qdd, tau), all differentiable, with the status per path."""
     p = plan(robot, limits, W, intervals_per_segment, warm_start=warm_start, options=options, dtype=dtype,

@@ -106,9 +106,9 @@ class PlanResult:
 
 
 def check_warm_start(warm_start) -> None:
-    """Raise ValueError unless ``warm_start`` is one of plan's choices."""
-    if not (isinstance(warm_start, bool) or warm_start == "coarse"):
-        raise ValueError(f"warm_start must be True, False or 'coarse', got {warm_start!r}")
+    """Raise ValueError unless ``warm_start`` is True or False."""
+    if not isinstance(warm_start, bool):
+        raise ValueError(f"warm_start must be True or False, got {warm_start!r}")
 
 
 def _validate_waypoints(robot: Robot, W) -> np.ndarray:
@@ -175,10 +175,10 @@ def _solve_alm(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALMOption
     return alm.solve(f, g, x0, opts, d, outer_iterations, multipliers0)
 
 
-def _peak_only_start(robot, limits, W, d0, grid: Grid, opts: alm.ALMOptions, full_grid: bool):
+def _peak_only_start(robot, limits, W, d0, grid: Grid, opts: alm.ALMOptions):
     """Start (decision vector of the full grid) for path W: the peak-only problem solved first on the coarse
-    grid (M_i / f intervals, paper eq. 16; skipped when f = 1) and upsampled, then, with ``full_grid`` and
-    RMS limits in ``limits``, on the full grid. With the coarse stage alone (and 150 evaluations per outer
+    grid (M_i / f intervals, paper eq. 16; skipped when f = 1) and upsampled, then, with RMS limits in
+    ``limits``, on the full grid. With the coarse stage alone (and 150 evaluations per outer
     iteration), T on the first 20 set-B paths was 0.81% over IPOPT's on average, 3.9% at most; with both
     stages and ALMOptions' defaults, 0.12% and 0.46% (benchmarks/results/planner_vs_ipopt_ur5_B*.md).
     Returns (x, inner iterations (2,) of the two stages, 0 for a stage skipped).
@@ -194,7 +194,7 @@ def _peak_only_start(robot, limits, W, d0, grid: Grid, opts: alm.ALMOptions, ful
         durations, V, u = nlp.decode(coarse, r.x, W, d0, peak)
         x = nlp.encode(full, durations, V, jnp.repeat(u, factor, axis=0), d0, peak)
         coarse_evaluations = r.inner_iterations
-    if full_grid and (limits.velocity_rms or limits.torque_rms):
+    if nlp.has_rms(limits):
         r = _solve_alm(robot, full, peak, W, d0, x, opts)
         x, full_evaluations = r.x, r.inner_iterations
     return x, jnp.stack([coarse_evaluations, full_evaluations])
@@ -225,7 +225,7 @@ def _solve_in_stages(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALM
 
 
 @functools.partial(jax.jit, static_argnames=("grid", "opts", "warm_start", "mesh"))
-def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start: Union[bool, str],
+def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start: bool,
                  mesh: Optional[jax.sharding.Mesh] = None, active=None) -> Solution:
     """Batched solve of the full problem (peak-only warm start): W (B, N+1, n) -> Solution.
 
@@ -242,11 +242,11 @@ def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start:
         d0 = nlp.initial_durations(Wp, limits)
         full = nlp.Layout(grid, robot.n)
         x0, warm = jnp.zeros(full.size, Wp.dtype), jnp.zeros(2, int)
-        if warm_start is True and opts.inner == "newton" and nlp.has_rms(limits):
+        if warm_start and opts.inner == "newton" and nlp.has_rms(limits):
             r, warm = _solve_in_stages(robot, full, limits, Wp, d0, x0, opts)
         else:
             if warm_start:
-                x0, warm = _peak_only_start(robot, limits, Wp, d0, grid, opts, full_grid=warm_start != "coarse")
+                x0, warm = _peak_only_start(robot, limits, Wp, d0, grid, opts)
             r = _solve_alm(robot, full, limits, Wp, d0, x0, opts)
         return Solution(r.x, d0, r.multipliers, r.temperature, r.converged, r.violation,
                         r.outer_iterations, r.inner_iterations, warm)
@@ -348,7 +348,7 @@ def plan_chunks(
     intervals_per_segment: Union[int, Sequence[int]] = 10,
     *,
     chunk_size: int = 64,
-    warm_start: Union[bool, str] = True,
+    warm_start: bool = True,
     dtype=jnp.float64,
     options: alm.ALMOptions = alm.ALMOptions(),
     progress: bool = False,
@@ -402,7 +402,7 @@ def plan(
     W,
     intervals_per_segment: Union[int, Sequence[int]] = 10,
     *,
-    warm_start: Union[bool, str] = True,
+    warm_start: bool = True,
     dtype=jnp.float64,
     options: Optional[alm.ALMOptions] = None,
     chunk_size: Optional[int] = None,
@@ -415,8 +415,7 @@ def plan(
     warm_start: True starts the full problem, when it has RMS limits, from the solution of the
     peak-only one on the same grid, by the same compiled solve (with
     ``options=ALMOptions(inner="lbfgs")``: from the peak-only problem solved on a grid of M_i / f
-    intervals per segment, paper eq. 16, then on the full grid; "coarse" skips the full-grid stage,
-    faster but with worse local optima where torque RMS binds); False starts from rest-to-rest
+    intervals per segment, paper eq. 16, then on the full grid); False starts from rest-to-rest
     durations.
     options: the solver's settings (:class:`~totgc_jax.solver.alm.ALMOptions`); default ``ALMOptions()``,
     and under a JAX transformation ``diff.GRADIENT_OPTIONS`` (the L-BFGS inner step).
