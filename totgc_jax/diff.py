@@ -90,11 +90,12 @@ OK, NOT_CONVERGED, KKT_RESIDUAL = 0, 1, 2
 STATUS_NAMES = ("ok", "not_converged", "kkt_residual")
 #: largest relative KKT stationarity residual max|grad f + J^T lam| / max|grad f| accepted
 KKT_TOL = 1e-3
-#: the solver settings for a differentiable solve: the L-BFGS inner step, whose T* is a smooth function of
-#: the inputs on the tests' problem (tests/test_diff.py); with the Newton step (feasibility tolerance
-#: 1e-6, gradient tolerance 1e-7) central differences of T* over 1e-3 rad of the waypoints were 7-14%
-#: off the implicit gradient in two of six directions, nearby paths ending in different optima
-GRADIENT_OPTIONS = alm.ALMOptions(inner="lbfgs")
+#: the solver settings for a differentiable solve: the Newton step, each subproblem solved to max |gradient|
+#: 1e-7 and the last to a violation of 1e-6, so that T* is a smooth function of the inputs to well within
+#: the finite differences' accuracy: on the tests' problem (tests/test_diff.py) central differences of T*
+#: over 1e-3 rad of the waypoints were within 0.064% of the implicit gradient in six directions, against
+#: 14% with the planner's defaults (1e-4 and 1e-4)
+GRADIENT_OPTIONS = alm.ALMOptions(newton_gtol=1e-7, feasibility_tol=1e-6)
 #: multipliers above this fraction of the largest define the active set
 ACTIVE_TOL = 1e-6
 #: a constraint without multiplier this close to its bound (scaled) counts as weakly active

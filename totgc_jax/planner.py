@@ -418,7 +418,7 @@ def plan(
     intervals per segment, paper eq. 16, then on the full grid); False starts from rest-to-rest
     durations.
     options: the solver's settings (:class:`~totgc_jax.solver.alm.ALMOptions`); default ``ALMOptions()``,
-    and under a JAX transformation ``diff.GRADIENT_OPTIONS`` (the L-BFGS inner step).
+    and under a JAX transformation ``diff.GRADIENT_OPTIONS`` (tighter tolerances).
     dtype: float64 (default) or float32 for the solve; the result is always
     rebuilt and certified in float64. chunk_size: solve a batch in chunks of this
     many paths (one compile; see :func:`plan_chunks`), default all at once; with
