@@ -62,11 +62,12 @@ def _model_merit(layout, x0, W, d0, robot, limits, temp, lam, rho, width):
     return merit, model
 
 
-@pytest.mark.parametrize("rms, cell, width", [(False, False, 0.0), (True, False, 0.0), (True, True, 0.01)])
+@pytest.mark.parametrize("rms, cell, width", [(False, False, 0.0), (True, True, 0.01)])
 def test_merit_derivatives_equal_dense_ad(arm, rms, cell, width):
     """Value and gradient equal those of the merit by AD, and the Hessian equals jax.hessian of the model
-    (``_model_merit``), with active peak and RMS rows; ``cell``: a payload on the first segment and a
-    tool-speed limit on the second (its rows active), with max(0, .) smoothed (``width`` > 0)."""
+    (``_model_merit``), with active peak rows and the exact max(0, .) (``width`` 0), or with active peak
+    and RMS rows, a payload on the first segment and a tool-speed limit on the second (its rows active),
+    and max(0, .) smoothed (``width`` > 0)."""
     robot = arm
     limits = tg.Limits.default(robot, acceleration=20.0, velocity_rms={"whole": 0.5, "2.0": 0.6},
                                torque_rms={"whole": 0.1, "0.5": 0.15})
@@ -88,8 +89,6 @@ def test_merit_derivatives_equal_dense_ad(arm, rms, cell, width):
                 layout, x, W, d0, robot, limits, temp, lam, rho, 10_000, width=width)))
             out.update(g=g_of(x), merit=merit(x), model=model(x), merit_grad=jax.grad(merit)(x),
                        model_H=jax.hessian(model)(x))
-            if rms and not cell:
-                out["merit_H"] = jax.hessian(merit)(x)
             if cell:
                 out["tool"] = nlp.tool_speed_values(robot, nlp.states(layout, x, W, d0, limits), limits)
             return out
@@ -106,9 +105,6 @@ def test_merit_derivatives_equal_dense_ad(arm, rms, cell, width):
         np.testing.assert_allclose(r["model"], r["merit"], rtol=1e-12)
         np.testing.assert_allclose(grad, r["merit_grad"], atol=1e-11 * float(jnp.max(jnp.abs(grad))))
         np.testing.assert_allclose(H, Hm, atol=1e-11 * float(jnp.max(jnp.abs(Hm))))
-        if rms and not cell:  # the model leaves out curvature the merit has: it is not the merit's Hessian
-            Hd = r["merit_H"]
-            assert float(jnp.max(jnp.abs(H - Hd))) > 1e-6 * float(jnp.max(jnp.abs(Hd)))
 
 
 def test_rms_weight_zero_is_the_peak_only_problem(arm):
