@@ -367,7 +367,10 @@ def markdown(report) -> str:
                      + ", ".join(f"{k} {v:.1e}" for k, v in e["max_rel_diff"].items())
                      + " (max |difference| / max |exact| per matrix); trajectory gradient "
                      f"{e['trajectory_gradient_max_rel_diff']:.1e}. The exact program's first call took "
-                     f"{e['first_call_s']:.0f} s (compilation).")
+                     f"{e['first_call_s']:.0f} s (compilation). J holds every constraint row, active or not; a row "
+                     "that jumps where the state crosses a switch (a vertex row, from the interval's end position to "
+                     "its start, as the parabola's vertex leaves the interval through its end) has a meaningless "
+                     "central difference there; the gradients use the active rows only.")
     d = r["descent"]
     lines += ["", "## Gradient descent on via-points (ur5 case)", "",
               f"{d['optimizer']}, {d['steps']} steps; every step certified by `tg.plan`: {d['all_certified']}; "
