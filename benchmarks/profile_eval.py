@@ -17,7 +17,11 @@ path after the other (lax.map, as the solver runs on a CPU now; for B = 1 the pl
 folder as ``totgc_base``) and times it in the same rounds; ratios are current / baseline.
 ``--solve K``: K paths planned one per call (``planner._solve_batch`` on one path, then the float64
 rebuild and certificate), current and baseline alternating; ``--batched K``: the same K paths in
-one call. ``--batch`` with no sizes skips the evaluation profile. Writes benchmarks/results/<--name>.{json,md} (default profile_eval).
+one call. ``--stages K``: where a solve's time goes, for K paths planned one per call: the
+evaluations of each stage (the coarse and full-grid peak-only warm starts, the full problem), the
+cost of one evaluation of each stage's problem, and their product against the measured wall time
+(the rest is the L-BFGS steps and the outer iterations' updates). ``--batch`` with no sizes skips
+the evaluation profile. Writes benchmarks/results/<--name>.{json,md} (default profile_eval).
 """
 from __future__ import annotations
 
@@ -192,6 +196,42 @@ def solves(args, robot, limits, P, packages) -> dict:
     return out
 
 
+def stages(args, robot, limits, P) -> dict:
+    """Evaluations and estimated time per stage of ``--stages`` paths planned one per call (current code)."""
+    from totgc_jax import planner
+    from totgc_jax.problem import nlp
+    from totgc_jax.problem.grid import Grid
+    from totgc_jax.solver.alm import ALMOptions
+
+    grid = Grid.make(INTERVALS, WAYPOINTS - 1)
+    peak = limits.peak_only()
+    problems = {"coarse peak-only": (nlp.Layout(grid.coarsen(grid.warm_start_factor()), robot.n), peak),
+                "full-grid peak-only": (nlp.Layout(grid, robot.n), peak),
+                "full": (nlp.Layout(grid, robot.n), limits)}
+    rng = np.random.default_rng(1)
+    with jax.enable_x64(True):
+        W = jnp.asarray(P[0])
+        d0 = nlp.initial_durations(W, limits)
+        fns = {}
+        for name, (layout, lim) in problems.items():
+            x = jnp.asarray(rng.normal(0.0, 0.3, layout.size))
+            m = jax.eval_shape(lambda x: nlp.constraint_values(layout, x, W, d0, robot, lim, 0.01), x).shape[0]
+            fns[name] = (jax.jit(functions(tg, robot, lim, layout)["merit"][0]), (x, jnp.zeros(m), W, d0))
+        cost = interleaved(fns, args.rounds)
+        solve = planner._solve_batch.lower(robot, limits, W[None], grid, ALMOptions(), True).compile()
+        rows = []
+        for i in range(args.stages):
+            t0 = time.perf_counter()
+            sol = jax.device_get(jax.block_until_ready(solve(robot, limits, jnp.asarray(P[i:i + 1]))))
+            wall = time.perf_counter() - t0
+            evals = dict(zip(problems, [int(e) for e in sol.warm_start_iterations[0]] + [int(sol.inner_iterations[0])]))
+            estimate = {k: e * cost[k]["median_ms"] / 1e3 for k, e in evals.items()}
+            rows.append(dict(path=i, wall_s=wall, evaluations=evals, estimated_s=estimate,
+                             outer_full=int(sol.outer_iterations[0])))
+            print(rows[-1], flush=True)
+    return dict(ms_per_evaluation={k: v["median_ms"] for k, v in cost.items()}, paths=rows)
+
+
 def markdown(out: dict) -> str:
     md = [f"# Profile of one solver evaluation and of whole solves (ur5, set B, {WAYPOINTS} waypoints, "
           f"{INTERVALS} intervals per segment, float64)", "", f"- command: `{out['command']}`",
@@ -220,6 +260,22 @@ def markdown(out: dict) -> str:
             inner = ", ".join(str(p["inner"]) for p in r["paths_detail"])
             md.append(f"| {r['code']} | {r['paths']} | {r['wall_s']:.1f} | {r['per_path_s']:.1f} | {Ts} | {inner} |")
         md.append("")
+    st = out.get("stages")
+    if st:
+        names = list(st["ms_per_evaluation"])
+        md += ["## Where a solve's time goes (paths planned one per call)", "",
+               "ms per evaluation (merit value + gradient, median): "
+               + ", ".join(f"{k} {v:.2f}" for k, v in st["ms_per_evaluation"].items()) + ".",
+               "Estimated seconds = evaluations x ms per evaluation; the rest of the wall time is the L-BFGS "
+               "steps and the outer iterations' updates.", "",
+               "| path | wall (s) | " + " | ".join(f"{k}: evaluations (est. s)" for k in names) + " | rest (s) |",
+               "|---|---|" + "---|" * len(names) + "---|"]
+        for r in st["paths"]:
+            rest = r["wall_s"] - sum(r["estimated_s"].values())
+            md.append(f"| {r['path']} | {r['wall_s']:.1f} | "
+                      + " | ".join(f"{r['evaluations'][k]} ({r['estimated_s'][k]:.1f})" for k in names)
+                      + f" | {rest:.1f} |")
+        md.append("")
     return "\n".join(md) + "\n"
 
 
@@ -230,6 +286,7 @@ def main(argv=None):
     ap.add_argument("--baseline", default=None, help="git revision to compare against (e.g. HEAD)")
     ap.add_argument("--solve", type=int, default=0, help="paths planned one per call")
     ap.add_argument("--batched", type=int, default=0, help="paths planned in one call")
+    ap.add_argument("--stages", type=int, default=0, help="paths whose solve time is split by stage")
     ap.add_argument("--name", default="profile_eval")
     args = ap.parse_args(argv)
     robot = tg.load_robot("ur5")
@@ -249,6 +306,8 @@ def main(argv=None):
     out["profile"] = profile(args, robot, limits, P, packages)
     if args.solve or args.batched:
         out["solves"] = solves(args, robot, limits, P, packages)
+    if args.stages:
+        out["stages"] = stages(args, robot, limits, P)
     out["machine_after"] = machine()
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / f"{args.name}.json").write_text(json.dumps(out, indent=1))

@@ -168,12 +168,15 @@ def test_optimal_time_matches_ipopt(batch, robot, limits, paths):
         assert abs(p.T - ref.T) <= 0.005 * ref.T, (p.T, ref.T)
 
 
-def test_solve_from_rest_reaches_the_same_time(batch, robot, limits, paths):
-    """The solve from rest-to-rest durations (no peak-only stage) certifies the default's optimum."""
-    r = tg.plan(robot, limits, paths[0], K, warm_start=False)
+@pytest.mark.parametrize("inner, warm_start", [("newton", False), ("lbfgs", True)])
+def test_inner_steps_reach_the_same_time(batch, robot, limits, paths, inner, warm_start):
+    """The Newton step from rest, and L-BFGS with its warm-start stages, certify the optimum of the
+    default (the Newton step with its peak-only stage)."""
+    from totgc_jax.solver.alm import ALMOptions
+
+    r = tg.plan(robot, limits, paths[0], K, warm_start=warm_start, options=ALMOptions(inner=inner))
     assert r.certified
     assert abs(r.T - batch[0].T) <= 1e-3 * batch[0].T
-    assert r.warm_start_iterations == 0 and batch[0].warm_start_iterations > 0
 
 
 def test_chunks_equal_one_call(robot, limits, paths, batch):
