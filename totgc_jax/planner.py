@@ -245,7 +245,7 @@ def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start:
         if warm_start and opts.inner == "newton" and nlp.has_rms(limits):
             r, warm = _solve_in_stages(robot, full, limits, Wp, d0, x0, opts)
         else:
-            if warm_start:
+            if warm_start and opts.inner == "lbfgs":
                 x0, warm = _peak_only_start(robot, limits, Wp, d0, grid, opts)
             r = _solve_alm(robot, full, limits, Wp, d0, x0, opts)
         return Solution(r.x, d0, r.multipliers, r.temperature, r.converged, r.violation,
@@ -416,7 +416,7 @@ def plan(
     peak-only one on the same grid, by the same compiled solve (with
     ``options=ALMOptions(inner="lbfgs")``: from the peak-only problem solved on a grid of M_i / f
     intervals per segment, paper eq. 16, then on the full grid); False starts from rest-to-rest
-    durations.
+    durations, as the Newton step does without RMS limits.
     options: the solver's settings (:class:`~totgc_jax.solver.alm.ALMOptions`); default ``ALMOptions()``,
     and under a JAX transformation ``diff.GRADIENT_OPTIONS`` (tighter tolerances).
     dtype: float64 (default) or float32 for the solve; the result is always
