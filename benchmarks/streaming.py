@@ -13,6 +13,7 @@ import argparse
 import collections
 import datetime
 import json
+import os
 import sys
 import tempfile
 import time
@@ -21,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from planner_vs_ipopt import limit_set, machine, random_paths  # noqa: E402
+from planner_vs_ipopt import limit_set, machine, random_paths, source_commit  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 
@@ -48,6 +49,7 @@ def main(argv=None):
     np.save(file, random_paths(robot, limits, "A", args.paths, args.waypoints, 0))
     P = np.load(file, mmap_mode="r")
     T, status, trace = np.full(args.paths, np.nan), [], []
+    load_at_start = os.getloadavg()
     start = time.perf_counter()
     for idx, chunk in tg.plan_chunks(robot, limits, P, args.intervals, chunk_size=args.chunk_size):
         T[idx] = chunk.T
@@ -57,6 +59,7 @@ def main(argv=None):
     rss = np.array([t["rss_mb"] for t in trace])
     out = dict(command="python benchmarks/streaming.py " + " ".join(argv if argv is not None else sys.argv[1:]),
                date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), machine=machine(),
+               load_average_at_start=load_at_start, commit=source_commit(),
                paths=args.paths, chunk_size=args.chunk_size, certified=status.count("certified"), statuses=dict(collections.Counter(status)),
                wall_s=trace[-1]["seconds"], trace=trace,
                rss_after_first_chunk_mb=float(rss[0]), rss_max_mb=float(rss.max()),
@@ -65,7 +68,9 @@ def main(argv=None):
     (RESULTS / "streaming.json").write_text(json.dumps(out, indent=1))
     md = [f"# Streaming {args.paths} paths in chunks of {args.chunk_size}", "",
           f"- command: `{out['command']}`", f"- date: {out['date']}",
-          f"- machine: {out['machine']['cores']} cores, {out['machine']['cpu']}",
+          f"- machine: {out['machine']['cores']} cores, {out['machine']['cpu']}; load average at the start "
+          f"{', '.join(f'{x:.1f}' for x in load_at_start)}, at the end "
+          f"{', '.join(f'{x:.1f}' for x in out['machine']['load_average'])}", f"- commit: {out['commit']}",
           f"- ur5, limit set A, {args.waypoints} waypoints, {args.intervals} intervals per segment; paths memory-mapped", "",
           "| figure | value |", "|---|---|",
           f"| certified | {out['certified']}/{args.paths} |",
