@@ -1,9 +1,10 @@
 """plan(): validate, warm-start, solve (jit + vmap over paths), certify, repair.
 
-The solve of one path is a chain of augmented-Lagrangian runs: the peak-only
-problem on a grid with M_i / f intervals per segment (paper eq. 16), upsampled;
-with RMS limits, the peak-only problem on the full grid from there (as the IPOPT
-reference does); then the full problem (peak + RMS, eq. 15). Every path is then
+The solve of one path is an augmented-Lagrangian run with Newton inner steps; with RMS limits
+it is preceded by the peak-only problem on the same grid, whose solution and multipliers start
+the full problem (peak + RMS, eq. 15), in the same compiled program. (With the L-BFGS inner
+step: the peak-only problem on a grid of M_i / f intervals per segment, paper eq. 16, upsampled,
+then on the full grid, then the full problem.) Every path is then
 rebuilt in float64 and certified (certify.py, independent of the solver's model).
 A path that misses the 0.1% tolerance is slowed down uniformly by the smallest
 factor (bisection, <= MAX_SLOWDOWN) that certifies it, reported in ``time_scale``.
