@@ -3,11 +3,11 @@
     python benchmarks/solver_options.py --paths 0 1 2 3 4 5 --options '{"objective_rtol": 1e-6}' '{}'
 
 ur5, limit set ``--limit-set`` (default B) and the seeded paths of benchmarks/planner_vs_ipopt.py,
-10 waypoints, 10 intervals per segment, one path per ``tg.plan`` call (float64 solve, float64
+``--waypoints`` waypoints (default 10), 10 intervals per segment, one path per ``tg.plan`` call (float64 solve, float64
 certificate). Each ``--options`` entry is a JSON object of ``ALMOptions`` fields ('{}': the
 defaults), and optionally "warm_start" (``tg.plan``'s: true or false); the first is the
 reference of the comparison. T is also compared with IPOPT's where benchmarks/results/raw holds an
-IPOPT run of the path. Writes
+IPOPT run of the path (10 waypoints). Writes
 benchmarks/results/<--name>.{json,md} (default solver_options).
 """
 from __future__ import annotations
@@ -32,12 +32,14 @@ def main(argv=None):
     ap.add_argument("--paths", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--options", nargs="+", default=["{}"], help="JSON objects of ALMOptions fields")
     ap.add_argument("--limit-set", choices=("A", "B"), default="B")
+    ap.add_argument("--waypoints", type=int, default=10)
     ap.add_argument("--name", default="solver_options")
     args = ap.parse_args(argv)
     robot = tg.load_robot("ur5")
     limits = limit_set(robot, args.limit_set)
-    P = random_paths(robot, limits, args.limit_set, max(args.paths) + 1, 10, 0)
-    ipopt = {int(i): r["T"] for i, r in ipopt_runs(f"ur5_{args.limit_set}_10x10_s0").items() if r["success"]}
+    P = random_paths(robot, limits, args.limit_set, max(args.paths) + 1, args.waypoints, 0)
+    ipopt = {int(i): r["T"] for i, r in ipopt_runs(f"ur5_{args.limit_set}_10x10_s0").items()
+             if r["success"]} if args.waypoints == 10 else {}
     out = dict(command="python benchmarks/solver_options.py " + " ".join(sys.argv[1:] if argv is None else argv),
                date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                machine=machine(), runs=[])
@@ -58,7 +60,7 @@ def main(argv=None):
     out["machine_after"] = machine()
     ref = {r["path"]: r for r in out["runs"] if r["options"] == args.options[0]}
     gap = lambda r: "n/a" if r["gap_to_ipopt"] is None else f"{100 * r['gap_to_ipopt']:+.3f}%"
-    md = [f"# Solver options on ur5 set-{args.limit_set} paths (10 waypoints, 10 intervals per segment)", "",
+    md = [f"# Solver options on ur5 set-{args.limit_set} paths ({args.waypoints} waypoints, 10 intervals per segment)", "",
           f"- command: `{out['command']}`", f"- date: {out['date']}",
           f"- machine: {out['machine']['cores']} cores, load average before "
           f"{', '.join(f'{x:.1f}' for x in out['machine']['load_average'])}, after "

@@ -244,6 +244,13 @@ def _cast(tree, dtype):
     return jax.tree_util.tree_map(one, tree)
 
 
+def _strong(tree):
+    """The leaves without JAX's weak type (``jnp.asarray(2.0)`` has it): a weakly and a strongly typed
+    input would each compile the solve."""
+    return jax.tree_util.tree_map(lambda a: lax.convert_element_type(a, a.dtype) if getattr(a, "weak_type", False)
+                                  else a, tree)
+
+
 def _at_dtype(dtype, like, fn, *args):
     """fn(*args) computed in ``dtype`` (concrete args cast to it), the result cast back to ``like``'s dtype."""
     with jax.enable_x64(jnp.dtype(dtype) == jnp.float64):
@@ -263,6 +270,7 @@ def _stage(grid: Grid, options: alm.ALMOptions, warm_start: bool, wrt_robot: boo
     or ``vmap`` over a limit) the solve runs in W's dtype.
     """
     staged = _staged(grid, options, warm_start, wrt_robot)
+    robot, limits, W = _strong((robot, limits, W))
     if is_traced(robot, limits, W):
         return staged(robot, limits, W), None
     if dtype is None or jnp.dtype(dtype) == W.dtype:
