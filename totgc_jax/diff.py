@@ -244,11 +244,16 @@ def _cast(tree, dtype):
     return jax.tree_util.tree_map(one, tree)
 
 
-def _strong(tree):
-    """The leaves without JAX's weak type (``jnp.asarray(2.0)`` has it): a weakly and a strongly typed
-    input would each compile the solve."""
-    return jax.tree_util.tree_map(lambda a: lax.convert_element_type(a, a.dtype) if getattr(a, "weak_type", False)
-                                  else a, tree)
+def _canonical(tree):
+    """The leaves as the compiled programs key them, whatever made them: concrete arrays as NumPy arrays
+    (a JAX array committed to a device, e.g. an optimiser's output, would compile the solve again), traced
+    ones without JAX's weak type (``jnp.asarray(2.0)`` has it)."""
+    def one(a):
+        if isinstance(a, jax.core.Tracer):
+            return lax.convert_element_type(a, a.dtype) if a.aval.weak_type else a
+        return np.asarray(a) if isinstance(a, jax.Array) else a
+
+    return jax.tree_util.tree_map(one, tree)
 
 
 def _at_dtype(dtype, like, fn, *args):
@@ -270,7 +275,7 @@ def _stage(grid: Grid, options: alm.ALMOptions, warm_start: bool, wrt_robot: boo
     or ``vmap`` over a limit) the solve runs in W's dtype.
     """
     staged = _staged(grid, options, warm_start, wrt_robot)
-    robot, limits, W = _strong((robot, limits, W))
+    robot, limits, W = _canonical((robot, limits, W))
     if is_traced(robot, limits, W):
         return staged(robot, limits, W), None
     if dtype is None or jnp.dtype(dtype) == W.dtype:
@@ -283,7 +288,7 @@ def _staged(grid: Grid, options: alm.ALMOptions, warm_start: bool, wrt_robot: bo
     from . import planner  # planner dispatches to this module: import at call time
 
     def run(robot, limits, W):
-        sol = planner._solve_batch(robot, limits, W, grid, options, warm_start)
+        sol = planner._solve_exported(robot, limits, W, grid, options, warm_start, jnp.ones(W.shape[0], bool))
         diag, G = _kkt_point(nlp.Layout(grid, robot.n), wrt_robot, sol, robot, limits, W)
         return sol, diag, G
 

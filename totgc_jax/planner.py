@@ -309,6 +309,13 @@ def _exported_solver(grid, options, warm_start):
     return "solve_batch", solve, (grid, options, warm_start)
 
 
+def _solve_exported(robot, limits, W, grid, options, warm_start, active) -> Solution:
+    """`_solve_batch` on one device by its program kept on disk (`cache.exported_call`; traced inputs, or
+    the compilation cache off: `_solve_batch` itself). `plan` and a differentiable solve with the same
+    settings and shapes share it."""
+    return Solution(*exported_call(*_exported_solver(grid, options, warm_start), robot, limits, W, active))
+
+
 def _solve_padded(robot, limits, W, grid, options, warm_start, dtype, size: int) -> Solution:
     """Solve paths W (b, N+1, n), b <= size, as one call of fixed batch ``size``.
 
@@ -322,8 +329,8 @@ def _solve_padded(robot, limits, W, grid, options, warm_start, dtype, size: int)
     mesh = jax.sharding.Mesh(np.array(devices), ("paths",)) if len(devices) > 1 else None
     with jax.enable_x64(dtype == jnp.float64):
         W, active = jnp.asarray(Wp, dtype), jnp.asarray(np.arange(Wp.shape[0]) < b)
-        if mesh is None:  # one device: the traced program kept on disk beside the compiled one
-            sol = Solution(*exported_call(*_exported_solver(grid, options, warm_start), robot, limits, W, active))
+        if mesh is None:
+            sol = _solve_exported(robot, limits, W, grid, options, warm_start, active)
         else:
             sol = _solve_batch(robot, limits, W, grid, options, warm_start, mesh, active)
         sol = jax.device_get(sol)
