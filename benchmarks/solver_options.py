@@ -24,7 +24,7 @@ import totgc_jax as tg
 from totgc_jax.solver.alm import ALMOptions
 
 sys.path.insert(0, str(Path(__file__).parent))
-from planner_vs_ipopt import ipopt_runs, limit_set, machine, random_paths, write_results  # noqa: E402
+from planner_vs_ipopt import ipopt_runs, limit_set, machine, random_paths, source_commit, write_results  # noqa: E402
 
 
 def main(argv=None):
@@ -42,7 +42,7 @@ def main(argv=None):
              if r["success"]} if args.waypoints == 10 else {}
     out = dict(command="python benchmarks/solver_options.py " + " ".join(sys.argv[1:] if argv is None else argv),
                date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-               machine=machine(), runs=[])
+               commit=source_commit(), machine=machine(), runs=[])
     for text in args.options:
         fields = json.loads(text)
         warm_start = fields.pop("warm_start", True)  # plan()'s warm_start: true or false
@@ -61,7 +61,7 @@ def main(argv=None):
     ref = {r["path"]: r for r in out["runs"] if r["options"] == args.options[0]}
     gap = lambda r: "n/a" if r["gap_to_ipopt"] is None else f"{100 * r['gap_to_ipopt']:+.3f}%"
     md = [f"# Solver options on ur5 set-{args.limit_set} paths ({args.waypoints} waypoints, 10 intervals per segment)", "",
-          f"- command: `{out['command']}`", f"- date: {out['date']}",
+          f"- command: `{out['command']}`", f"- commit: {out['commit']}", f"- date: {out['date']}",
           f"- machine: {out['machine']['cores']} cores, load average before "
           f"{', '.join(f'{x:.1f}' for x in out['machine']['load_average'])}, after "
           f"{', '.join(f'{x:.1f}' for x in out['machine_after']['load_average'])}",
