@@ -67,14 +67,13 @@ def test_inactive_paths_are_not_solved(robot, limits, paths, batch):
     import jax
     import jax.numpy as jnp
     from totgc_jax import planner
-    from totgc_jax.cache import exported_call
     from totgc_jax.problem.grid import Grid
     from totgc_jax.solver.alm import ALMOptions
 
     grid = Grid.make(K, paths.shape[1] - 1)
-    with jax.enable_x64(True):  # the batch's own program (it is on disk, beside the compilation cache)
-        run = lambda active: planner.Solution(*exported_call(*planner._exported_solver(grid, ALMOptions(), True), robot,
-                                                             limits, jnp.asarray(paths), np.asarray(active)))
+    with jax.enable_x64(True):  # the batch's own compiled program
+        run = lambda active: planner._solve_exported(robot, limits, jnp.asarray(paths), grid, ALMOptions(), True,
+                                                     np.asarray(active))
         both, first = run([True, True]), run([True, False])
     assert int(first.outer_iterations[1]) == 0 and int(first.outer_iterations[0]) > 0
     np.testing.assert_array_equal(first.x[0], both.x[0])

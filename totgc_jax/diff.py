@@ -245,15 +245,11 @@ def _cast(tree, dtype):
 
 
 def _canonical(tree):
-    """The leaves as the compiled programs key them, whatever made them: concrete arrays as NumPy arrays
-    (a JAX array committed to a device, e.g. an optimiser's output, would compile the solve again), traced
-    ones without JAX's weak type (``jnp.asarray(2.0)`` has it)."""
-    def one(a):
-        if isinstance(a, jax.core.Tracer):
-            return lax.convert_element_type(a, a.dtype) if a.aval.weak_type else a
-        return np.asarray(a) if isinstance(a, jax.Array) else a
-
-    return jax.tree_util.tree_map(one, tree)
+    """Concrete JAX arrays as NumPy arrays (tracers as they are), so that the compiled programs see the same
+    inputs whatever made them: a weakly typed ``jnp.asarray(2.0)``, or an array committed to a device (an
+    optimiser's output), would each compile the solve again."""
+    return jax.tree_util.tree_map(
+        lambda a: np.asarray(a) if isinstance(a, jax.Array) and not isinstance(a, jax.core.Tracer) else a, tree)
 
 
 def _at_dtype(dtype, like, fn, *args):
