@@ -164,16 +164,16 @@ class Solution(NamedTuple):
 
 
 def _solve_alm(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALMOptions, rms_weight=1.0,
-               outer_iterations=None, multipliers0=None) -> alm.ALMResult:
+               outer_iterations=None, multipliers0=None, newton_gtol=None) -> alm.ALMResult:
     """The augmented-Lagrangian solve of one path's NLP (``layout``, waypoints W) from x0, its RMS rows
     times ``rms_weight`` (0: the peak-only problem, with the same shapes), in at most
     ``outer_iterations`` outer iterations (default ``opts.outer_iterations``), from multipliers
-    ``multipliers0`` (default 0)."""
+    ``multipliers0`` (default 0), its Newton subproblems to ``newton_gtol`` (default ``opts.newton_gtol``)."""
     f = lambda x: nlp.objective(layout, x, W, d0, limits)
     g = lambda x, temp: nlp.constraint_values(layout, x, W, d0, robot, limits, temp, rms_weight)
     d = lambda x, lam, rho, temp, width: hessian.merit_derivatives(layout, x, W, d0, robot, limits, temp, lam, rho,
                                                                    hessian.COUPLED_ROWS, width, rms_weight)
-    return alm.solve(f, g, x0, opts, d, outer_iterations, multipliers0)
+    return alm.solve(f, g, x0, opts, d, outer_iterations, multipliers0, newton_gtol)
 
 
 def _peak_only_start(robot, limits, W, d0, grid: Grid, opts: alm.ALMOptions):
@@ -202,7 +202,8 @@ def _peak_only_start(robot, limits, W, d0, grid: Grid, opts: alm.ALMOptions):
 
 
 def _solve_in_stages(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALMOptions):
-    """The peak-only problem from x0 (``opts.warm_start_outer_iterations`` outer iterations), then the full
+    """The peak-only problem from x0 (``opts.warm_start_outer_iterations`` outer iterations, its Newton
+    subproblems to ``opts.warm_start_gtol``), then the full
     one from its solution and multipliers, by one compiled solve (a scan over the RMS rows' weight, 0 then
     1): the Newton step's warm start. Starting from the stage's multipliers instead of 0 took 567
     instead of 698 steps on 6 set-B paths, T 0.0000-0.023% shorter, and 699 instead of 671 on 6 set-A
@@ -214,11 +215,12 @@ def _solve_in_stages(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALM
     (2,): 0 and the peak-only stage's Newton steps)."""
 
     def stage(start, args):
-        (x, lam), (rms_weight, outer_iterations) = start, args
-        r = _solve_alm(robot, layout, limits, W, d0, x, opts, rms_weight, outer_iterations, lam)
+        (x, lam), (rms_weight, outer_iterations, gtol) = start, args
+        r = _solve_alm(robot, layout, limits, W, d0, x, opts, rms_weight, outer_iterations, lam, gtol)
         return (r.x, r.multipliers), r
 
-    stages = (jnp.asarray([0.0, 1.0], W.dtype), jnp.asarray([opts.warm_start_outer_iterations, opts.outer_iterations]))
+    stages = (jnp.asarray([0.0, 1.0], W.dtype), jnp.asarray([opts.warm_start_outer_iterations, opts.outer_iterations]),
+              jnp.asarray([opts.warm_start_gtol, opts.newton_gtol], W.dtype))
     m = jax.eval_shape(lambda x: nlp.constraint_values(layout, x, W, d0, robot, limits, 1.0), x0).shape[0]
     _, rs = jax.lax.scan(stage, (x0, jnp.zeros(m, x0.dtype)), stages)
     return jax.tree_util.tree_map(lambda a: a[1], rs), jnp.stack([jnp.zeros_like(rs.inner_iterations[0]),

@@ -90,6 +90,10 @@ class ALMOptions(NamedTuple):
     # benchmarks/results/stage_outer_iterations_{A,B}.md); 1 instead of 2 took 752 / 845 instead of
     # 821 / 943, T within 0.004% (benchmarks/results/stage_outer_iterations_1_{A,B}.md)
     warm_start_outer_iterations: int = 1
+    # the peak-only stage's Newton subproblem ends when max |gradient| <= warm_start_gtol (the stage only gives the
+    # full problem its start): on ur5 paths 0-3 of 10 waypoints 1e-2 instead of newton_gtol took 394 / 484 instead
+    # of 458 / 518 Newton steps in all (sets B / A), T within 0.0064%; 1e-1 took 429 / 485, T up to 0.37% longer
+    warm_start_gtol: float = 1e-2
 
 
 class ALMResult(NamedTuple):
@@ -104,14 +108,15 @@ class ALMResult(NamedTuple):
 
 
 def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALMOptions(),
-          merit_derivatives: Callable = None, outer_iterations=None, multipliers0=None) -> ALMResult:
+          merit_derivatives: Callable = None, outer_iterations=None, multipliers0=None, newton_gtol=None) -> ALMResult:
     """Solve min objective(x) s.t. constraints(x, temperature) <= 0 from x0 (flat vector).
 
     merit_derivatives(x, lam, rho, temperature, width) -> (value, gradient, Hessian) of the merit (the
     module docstring, max(0, .) smoothed over ``width`` in g) and constraints(x, temperature), for
     ``opts.inner == "newton"``.
     outer_iterations: at most this many outer iterations (int, may be traced; default
-    ``opts.outer_iterations``). multipliers0: the multipliers to start from (m,) (default 0).
+    ``opts.outer_iterations``). multipliers0: the multipliers to start from (m,) (default 0). newton_gtol:
+    the Newton subproblems' tolerance (may be traced; default ``opts.newton_gtol``).
     """
     if opts.inner not in ("lbfgs", "newton"):
         raise ValueError(f"ALMOptions.inner must be 'lbfgs' or 'newton', got {opts.inner!r}")
@@ -121,6 +126,7 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
     decay = opts.temperature_decay if opts.temperature_decay is not None else (0.25 if newton else 0.5)
     m = jax.eval_shape(constraints, x0, jnp.asarray(opts.temperature0, dt)).shape[0]
     max_outer = opts.outer_iterations if outer_iterations is None else outer_iterations
+    newton_gtol = opts.newton_gtol if newton_gtol is None else newton_gtol
 
     def temperature(k):
         return jnp.maximum(opts.temperature0 * decay ** k.astype(dt), opts.temperature_min).astype(dt)
@@ -141,7 +147,7 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
         budget = jnp.where(at_min_temp, opts.inner_iterations, opts.anneal_inner_iterations)
         if opts.inner == "newton":
             inner = newton_minimize(lagrangian, lambda z: merit_derivatives(z, lam, rho, temp, width), x,
-                                    jnp.where(done, 0, opts.newton_iterations), opts.newton_gtol, inner_state)
+                                    jnp.where(done, 0, opts.newton_iterations), newton_gtol, inner_state)
             x_new, g, its, inner_state = inner.x, inner.aux, inner.iterations, inner.shift
         else:
             inner = lbfgs_minimize(lagrangian, x, jnp.where(done, 1, budget), opts.gtol,
