@@ -91,8 +91,9 @@ class ALMOptions(NamedTuple):
     # 821 / 943, T within 0.004% (benchmarks/results/stage_outer_iterations_1_{A,B}.md)
     warm_start_outer_iterations: int = 1
     # the peak-only stage's Newton subproblem ends when max |gradient| <= warm_start_gtol (the stage only gives the
-    # full problem its start): on ur5 paths 0-3 of 10 waypoints 1e-2 instead of newton_gtol took 394 / 484 instead
-    # of 458 / 518 Newton steps in all (sets B / A), T within 0.0064%; 1e-1 took 429 / 485, T up to 0.37% longer
+    # full problem its start): on the first 20 ur5 paths per set of 10 waypoints 1e-2 instead of 1e-4 took 5% / 8%
+    # fewer Newton steps in all (sets A / B), T within 0.11% (benchmarks/results/stage_gtol_{A,B}.md); 1e-1 took
+    # more steps than 1e-2 on set-B paths 0-3 (429 against 394), T up to 0.37% longer
     warm_start_gtol: float = 1e-2
 
 
