@@ -269,16 +269,12 @@ def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start:
     return jax.shard_map(solve, mesh=mesh, in_specs=(paths, paths), out_specs=paths, check_vma=False)(W, act)
 
 
-_decode = jax.jit(nlp.decode, static_argnums=0)
-
-
 def _trajectory64(robot, limits, grid, x, W, d0) -> Trajectory:
-    """The executed trajectory of decision vector x, rebuilt in float64 (waypoints re-projected)."""
-    with jax.enable_x64(True):
-        durations, _, u = _decode(nlp.Layout(grid, robot.n), jnp.asarray(x, jnp.float64),
-                                  jnp.asarray(W, jnp.float64), jnp.asarray(d0, jnp.float64), limits)
-    h = np.asarray(durations)[grid.segment] / np.asarray(grid.intervals, float)[grid.segment]
-    return Trajectory.from_motion(robot, W[0], h, np.asarray(u), grid.waypoint_index)
+    """The executed trajectory of decision vector x, rebuilt in float64 NumPy (waypoints re-projected)."""
+    f64 = lambda a: np.asarray(a, np.float64)
+    durations, _, u = nlp.decode(nlp.Layout(grid, robot.n), f64(x), f64(W), f64(d0), limits, np)
+    h = durations[grid.segment] / np.asarray(grid.intervals, float)[grid.segment]
+    return Trajectory.from_motion(robot, W[0], h, u, grid.waypoint_index)
 
 
 def _certify_or_repair(robot, limits, W, traj: Trajectory):

@@ -152,6 +152,19 @@ def test_segment_states_hit_the_waypoints(robot):
         np.testing.assert_allclose(qd[jnp.asarray([0, -1])], 0.0, atol=1e-12)
 
 
+def test_decode_in_numpy_equals_decode_in_jax(robot):
+    """The planner's float64 rebuild decodes in NumPy (nlp.decode with xp=numpy): the same durations,
+    waypoint velocities and projected accelerations as under JAX."""
+    limits = tg.Limits.default(robot)
+    with jax.enable_x64(True):
+        layout, W, d0, x, _ = _problem(robot, limits)
+        ours = nlp.decode(layout, np.asarray(x), np.asarray(W), np.asarray(d0), limits, np)
+        ref = jax.jit(nlp.decode, static_argnums=0)(layout, x, W, d0, limits)
+    for a, b in zip(ours, ref):
+        assert isinstance(a, np.ndarray) and a.dtype == np.float64
+        np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-13 * float(np.max(np.abs(b))))
+
+
 @pytest.mark.parametrize("size, k", [(40, 40), (1000, 64), (38_017, 64), (38_017, 1)])
 def test_largest_rows_are_those_of_top_k(size, k):
     """hessian._largest (top_k over the blocks with the largest maxima) picks the k largest entries, ties too."""

@@ -80,27 +80,27 @@ class Grid:
         return max([f for f in range(1, 6) if g % f == 0 and min(self.intervals) // f >= 2])
 
 
-def _projection_rows(m: int, dtype):
+def _projection_rows(m: int, dtype, xp=jnp):
     """Dimensionless rows a2 = m - k - 1/2 (m,) of a segment of m intervals, and the inverse Gram (2, 2)."""
     a2 = m - np.arange(m) - 0.5
     gram = np.array([[m, a2.sum()], [a2.sum(), (a2**2).sum()]])
-    return jnp.asarray(a2, dtype), jnp.asarray(np.linalg.inv(gram), dtype)
+    return xp.asarray(a2, dtype), xp.asarray(np.linalg.inv(gram), dtype)
 
 
-def segment_starts(Wa, Wb, Va, Vb, duration, u):
+def segment_starts(Wa, Wb, Va, Vb, duration, u, xp=jnp):
     """One segment: the accelerations closest to ``u`` (m, n) that bring the state from (Wa, Va) to
     (Wb, Vb) (n,) in ``duration`` (s), and the position and velocity (m, n) at the start of each of its
-    m intervals. Returns (q_start, qd_start, u_projected)."""
+    m intervals. Returns (q_start, qd_start, u_projected). xp: the array module (jax.numpy, or numpy)."""
     m, dtype = u.shape[0], u.dtype
-    a2, gram_inv = _projection_rows(m, dtype)
+    a2, gram_inv = _projection_rows(m, dtype, xp)
     h = duration / m
-    r1 = jnp.sum(u, axis=0) - (Vb - Va) / h
-    r2 = jnp.sum(u * a2[:, None], axis=0) - (Wb - Wa - Va * duration) / h**2
-    lam = gram_inv @ jnp.stack([r1, r2])  # (2, n)
+    r1 = xp.sum(u, axis=0) - (Vb - Va) / h
+    r2 = xp.sum(u * a2[:, None], axis=0) - (Wb - Wa - Va * duration) / h**2
+    lam = gram_inv @ xp.stack([r1, r2])  # (2, n)
     u = u - lam[0] - lam[1] * a2[:, None]
-    qd = Va + jnp.concatenate([jnp.zeros_like(Va)[None], jnp.cumsum(u[:-1] * h, axis=0)])
+    qd = Va + xp.concatenate([xp.zeros_like(Va)[None], xp.cumsum(u[:-1] * h, axis=0)])
     step = qd[:-1] * h + 0.5 * u[:-1] * h**2
-    q = Wa + jnp.concatenate([jnp.zeros_like(Wa)[None], jnp.cumsum(step, axis=0)])
+    q = Wa + xp.concatenate([xp.zeros_like(Wa)[None], xp.cumsum(step, axis=0)])
     return q, qd, u
 
 

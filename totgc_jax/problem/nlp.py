@@ -72,21 +72,21 @@ class States(NamedTuple):
     durations: jax.Array  # (N,) segment durations (s)
 
 
-def segment_variables(layout: Layout, x):
+def segment_variables(layout: Layout, x, xp=jnp):
     """(N, segment_size) variables of every segment (see Layout.segment_index)."""
-    return jnp.append(x, jnp.zeros(1, x.dtype))[layout.segment_index()]
+    return xp.append(x, xp.zeros(1, x.dtype))[layout.segment_index()]
 
 
-def segment_start_states(layout: Layout, xi, Wa, Wb, d0, limits):
+def segment_start_states(layout: Layout, xi, Wa, Wb, d0, limits, xp=jnp):
     """One segment's positions and velocities at the start of each interval and its accelerations
     (m, n), and its duration, from its variables xi (segment_size,), waypoints Wa, Wb (n,) and
-    initial duration d0."""
+    initial duration d0. xp: the array module (jax.numpy, or numpy)."""
     n, m = layout.n, layout.grid.m
     dt = xi.dtype
-    vp, ap = jnp.asarray(limits.velocity_peak, dt), jnp.asarray(limits.acceleration_peak, dt)
-    duration = MIN_DURATION + d0 * jnp.exp(xi[0])
+    vp, ap = xp.asarray(limits.velocity_peak, dt), xp.asarray(limits.acceleration_peak, dt)
+    duration = MIN_DURATION + d0 * xp.exp(xi[0])
     q, qd, u = segment_starts(Wa, Wb, vp * xi[1:1 + n], vp * xi[1 + n:1 + 2 * n], duration,
-                              ap * xi[1 + 2 * n:].reshape(m, n))
+                              ap * xi[1 + 2 * n:].reshape(m, n), xp)
     return q, qd, u, duration
 
 
@@ -108,15 +108,21 @@ def states(layout: Layout, x, W, d0, limits) -> States:
     return States(flat(qn), flat(qdn), flat(u), h, durations)
 
 
-def decode(layout: Layout, x, W, d0, limits):
-    """Durations (N,), waypoint velocities (N+1, n) and projected accelerations (M, n)."""
+def decode(layout: Layout, x, W, d0, limits, xp=jnp):
+    """Durations (N,), waypoint velocities (N+1, n) and projected accelerations (M, n). With xp numpy,
+    in NumPy (nothing compiled: the planner's float64 rebuild)."""
     g, n = layout.grid, layout.n
     dt = x.dtype
-    st = states(layout, x, W, d0, limits)
-    zero = jnp.zeros((1, n), dt)
+    one = lambda xi, Wa, Wb, d: segment_start_states(layout, xi, Wa, Wb, d, limits, xp)[2:]
+    args = (segment_variables(layout, x, xp), W[:-1], W[1:], d0)
+    if xp is jnp:
+        u, durations = jax.vmap(one)(*args)
+    else:
+        u, durations = (np.stack(a) for a in zip(*[one(*a) for a in zip(*args)]))
+    zero = xp.zeros((1, n), dt)
     y = x[g.N:g.N + (g.N - 1) * n].reshape(g.N - 1, n)
-    V = jnp.concatenate([zero, y * jnp.asarray(limits.velocity_peak, dt), zero])
-    return st.durations, V, st.u
+    V = xp.concatenate([zero, y * xp.asarray(limits.velocity_peak, dt), zero])
+    return durations, V, u.reshape(g.M, n)
 
 
 def encode(layout: Layout, durations, V, u, d0, limits):
