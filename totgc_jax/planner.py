@@ -270,11 +270,13 @@ def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start:
 
 
 def _trajectory64(robot, limits, grid, x, W, d0) -> Trajectory:
-    """The executed trajectory of decision vector x, rebuilt in float64 NumPy (waypoints re-projected)."""
+    """The executed trajectory of decision vector x, rebuilt in float64 NumPy (waypoints re-projected).
+    A diverged x gives non-finite values without NumPy's warnings: the certificate names them."""
     f64 = lambda a: np.asarray(a, np.float64)
-    durations, _, u = nlp.decode(nlp.Layout(grid, robot.n), f64(x), f64(W), f64(d0), limits, np)
-    h = durations[grid.segment] / np.asarray(grid.intervals, float)[grid.segment]
-    return Trajectory.from_motion(robot, W[0], h, u, grid.waypoint_index)
+    with np.errstate(over="ignore", invalid="ignore"):
+        durations, _, u = nlp.decode(nlp.Layout(grid, robot.n), f64(x), f64(W), f64(d0), limits, np)
+        h = durations[grid.segment] / np.asarray(grid.intervals, float)[grid.segment]
+        return Trajectory.from_motion(robot, W[0], h, u, grid.waypoint_index)
 
 
 def _certify_or_repair(robot, limits, W, traj: Trajectory):
