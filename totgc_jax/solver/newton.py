@@ -45,10 +45,11 @@ def _factor(H, shift):
     return jax.lax.while_loop(fails, raise_shift, (shift, jnp.linalg.cholesky(H + shift * eye)))
 
 
-def newton_minimize(value: Callable, derivatives: Callable, x0, max_iterations, gtol: float, shift0) -> NewtonResult:
-    """Minimise a function from x0 with at most ``max_iterations`` Newton steps (may be traced).
+def newton_minimize(value: Callable, derivatives: Callable, x0, max_iterations, gtol, shift0) -> NewtonResult:
+    """Minimise a function from x0 with at most ``max_iterations`` Newton steps.
 
     value(x) -> (f, aux); derivatives(x) -> (f, gradient, Hessian, aux). Stops when max |gradient| <= gtol.
+    ``max_iterations`` and ``gtol`` may be traced (the peak-only stage and the full problem share one program).
     """
     dt = x0.dtype
     # f and aux at x come from derivatives(x) in the first step (0 steps return f = inf and zero aux)
