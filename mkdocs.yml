@@ -22,7 +22,7 @@ nav:
       - Solver: solver.md
       - Gradients: gradients.md
   - Command line: cli.md
-  - Ray cluster: cluster.md
+  - Many paths: cluster.md
   - Benchmarks: benchmarks.md
   - API reference:
       - api/index.md

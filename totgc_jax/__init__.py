@@ -11,8 +11,8 @@ from .trajectory import Trajectory
 from .certify import Certificate, certify
 from .planner import PathResult, PlanResult, plan, plan_chunks
 from .cache import enable_compilation_cache
-from .distributed import plan_ray  # imports ray only when called
+from .distributed import plan_processes, plan_ray  # ray imported only when plan_ray is called
 
 __all__ = ["Robot", "load_robot", "Payload", "PayloadError", "Limits", "LimitsError", "ToolSpeed", "Trajectory", "Certificate", "certify",
-           "PathResult", "PlanResult", "plan", "plan_chunks", "plan_ray", "enable_compilation_cache"]
+           "PathResult", "PlanResult", "plan", "plan_chunks", "plan_processes", "plan_ray", "enable_compilation_cache"]
 __version__ = "0.1.0"

@@ -1,25 +1,34 @@
-"""Fan-out of a batch of independent paths over a Ray cluster (``pip install 'totgc_jax[ray]'``).
+"""Fan-out of a batch of independent paths over worker processes: one per CPU core of this machine
+(:func:`plan_processes`), or a Ray cluster (:func:`plan_ray`, ``pip install 'totgc_jax[ray]'``).
 
-The paths are split into chunks of ``chunk_size``; every chunk is one Ray task that runs
-:func:`totgc_jax.plan_chunks` on a worker and returns its :class:`~totgc_jax.PathResult` s
+The paths are split into chunks of ``chunk_size``; every chunk is one task that runs
+:func:`totgc_jax.plan_chunks` in a worker and returns its :class:`~totgc_jax.PathResult` s
 (NumPy arrays only: trajectories and certificates). Every chunk has the same shape (the last
 one is padded with copies of its first path, dropped again), so a worker compiles the solver
-once and reuses it for every later chunk it runs; the persistent compilation cache of the
-worker's node (``enable_compilation_cache``: ``TOTGC_CACHE_DIR`` or ``~/.cache/totgc_jax``)
-serves the workers started after the first. Results are placed by chunk index, so the gathered
+once and reuses it for every later chunk it runs; the persistent compilation cache
+(``enable_compilation_cache``: ``TOTGC_CACHE_DIR`` or ``~/.cache/totgc_jax``) serves the workers
+started after the first. Results are placed by chunk index, so the gathered
 :class:`~totgc_jax.PlanResult` is in input order and holds every path exactly once, whatever the
 order the chunks finish in and however often a chunk was retried.
 
-Faults: a worker that dies mid-chunk (killed, out of memory, node lost) has its chunk rerun by
-Ray, up to ``max_retries`` times. A path that fails to plan is no fault: it comes back with its
+Why processes on one machine: the solver's steps are many small kernels, which XLA's CPU runtime
+spreads over a thread pool the size of the process's CPU set; on a 2-core CPU two processes
+pinned to one core each plan more than twice as many paths per second as one process on both
+(``benchmarks/results/processes_*.md``). :func:`plan_processes` starts
+each worker pinned to its own core before its JAX runtime starts.
+
+Faults: with Ray, a worker that dies mid-chunk (killed, out of memory, node lost) has its chunk
+rerun, up to ``max_retries`` times. A path that fails to plan is no fault: it comes back with its
 named status ("infeasible", "not_converged", "violates_limits", ...) and is not retried. A chunk
-that still fails (its retries spent, or an exception in the task) gives its paths the status
-``"worker_error"`` with the error as reason; the other chunks are kept.
+that still fails (its retries spent, a dead local worker, or an exception in the task) gives its
+paths the status ``"worker_error"`` with the error as reason; the other chunks are kept.
 """
 from __future__ import annotations
 
+import multiprocessing
 import os
 import warnings
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Optional, Sequence, Union
 
 import numpy as np
@@ -31,7 +40,7 @@ from .robot.model import Robot
 #: status of the paths of a chunk whose task failed for good (retries spent, or an exception)
 WORKER_ERROR = "worker_error"
 #: test hook: a folder; the first try of every chunk task creates a marker file there and kills its worker
-CRASH_ONCE_ENV = "TOTGC_RAY_TEST_CRASH_ONCE"
+CRASH_ONCE_ENV = "TOTGC_TEST_CRASH_ONCE"
 
 
 def import_ray():
@@ -106,14 +115,7 @@ def plan_ray(
     ``dtype``, ``options``, ``payload`` of :func:`totgc_jax.plan_chunks`.
     """
     ray = import_ray()
-    limits.validate(robot)
-    if np.ndim(W) != 3:
-        raise ValueError(f"a batch of paths must have shape (B, N+1, n), got {np.shape(W)}")
-    if chunk_size < 1:
-        raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
-    unknown = set(plan_kwargs) - {"warm_start", "dtype", "options", "payload"}
-    if unknown:
-        raise TypeError(f"plan_ray got unexpected keyword argument(s) {sorted(unknown)}")
+    _check_batch(robot, limits, W, chunk_size, plan_kwargs, "plan_ray")
     B = len(W)
     size = min(chunk_size, B)
     started = False
@@ -148,29 +150,119 @@ def _gather(ray, refs, counts, progress: bool) -> list:
     """The results of the chunk tasks ``refs`` in their order; a failed chunk: ``counts[k]`` error results."""
     index = {ref: k for k, ref in enumerate(refs)}
     chunks = [None] * len(refs)
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(refs), unit="chunk", desc="planning (ray)")
-    pending = list(refs)
-    try:
+    with _Bar(progress, len(refs), "planning (ray)") as bar:
+        pending = list(refs)
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
             for ref in done:
                 k = index[ref]
-                try:
-                    result = ray.get(ref)
-                    if len(result) != counts[k]:
-                        raise RuntimeError(f"chunk {k} returned {len(result)} paths, expected {counts[k]}")
-                except Exception as e:  # the task's exception, or its worker died max_retries + 1 times
-                    lines = [s for s in str(e).splitlines() if s.strip()]
-                    reason = f"chunk {k}: {type(e).__name__}: {lines[-1].strip() if lines else ''}"
-                    result = [PathResult(np.nan, WORKER_ERROR, None, None, reason=reason)] * counts[k]
-                chunks[k] = result
-                if bar is not None:
-                    bar.update(1)
-    finally:
-        if bar is not None:
-            bar.close()
+                chunks[k] = _chunk_or_error(lambda: ray.get(ref), k, counts[k])
+                bar.update()
     return chunks
+
+
+def _chunk_or_error(get, k: int, count: int) -> list:
+    """The PathResults ``get()`` returns for chunk k, or, if it raises (the task's exception, or its
+    worker died for good), ``count`` results of status WORKER_ERROR naming the error."""
+    try:
+        result = get()
+        if len(result) != count:
+            raise RuntimeError(f"chunk {k} returned {len(result)} paths, expected {count}")
+        return result
+    except Exception as e:
+        lines = [s for s in str(e).splitlines() if s.strip()]
+        reason = f"chunk {k}: {type(e).__name__}: {lines[-1].strip() if lines else ''}"
+        return [PathResult(np.nan, WORKER_ERROR, None, None, reason=reason)] * count
+
+
+class _Bar:
+    """A tqdm bar over the chunks when ``progress``, else nothing (a context manager either way)."""
+
+    def __init__(self, progress: bool, total: int, desc: str):
+        self.bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=total, unit="chunk", desc=desc)
+
+    def update(self):
+        if self.bar is not None:
+            self.bar.update(1)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _check_batch(robot, limits, W, chunk_size: int, plan_kwargs: dict, name: str) -> None:
+    """ValueError / TypeError for a malformed batch, chunk size or keyword argument of ``name``."""
+    limits.validate(robot)
+    if np.ndim(W) != 3:
+        raise ValueError(f"a batch of paths must have shape (B, N+1, n), got {np.shape(W)}")
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+    unknown = set(plan_kwargs) - {"warm_start", "dtype", "options", "payload"}
+    if unknown:
+        raise TypeError(f"{name} got unexpected keyword argument(s) {sorted(unknown)}")
+
+
+def _pin_worker(cores) -> None:
+    """Process-pool initializer: pin this worker to the next core from the queue ``cores``, before its
+    JAX runtime starts (XLA sizes its CPU thread pool from the process's CPU set)."""
+    os.sched_setaffinity(0, {cores.get()})
+
+
+def plan_processes(
+    robot: Robot,
+    limits: Limits,
+    W,
+    intervals_per_segment: Union[int, Sequence[int]] = 10,
+    *,
+    processes: Optional[int] = None,
+    chunk_size: int = 1,
+    progress: bool = False,
+    **plan_kwargs,
+) -> PlanResult:
+    """Plan a batch W (B, N+1, n) in worker processes on this machine, each pinned to its own CPU core.
+
+    The same paths, statuses and trajectories as ``tg.plan(robot, limits, W, intervals_per_segment,
+    chunk_size=chunk_size)`` in one process, in input order, in less time on a multi-core CPU.
+    processes: how many workers (default: one per core this process may run on, at most one per
+    chunk); more workers than cores share them. chunk_size: paths per task (default 1: the workers
+    share the paths evenly however long each takes, and compile the solver of a single path, the
+    program ``tg.plan(robot, limits, W[i])`` uses). The workers start with the "spawn" method, for
+    this call only: a script that calls this must keep its top-level code under
+    ``if __name__ == "__main__":``. Each compiles the solver, or loads it from the persistent
+    compilation cache, which they turn on (:func:`~totgc_jax.enable_compilation_cache`). A worker
+    that dies (killed, out of memory) gives its chunk and every chunk not finished yet the status
+    ``"worker_error"``. progress: a tqdm bar over the chunks. plan_kwargs: ``warm_start``,
+    ``dtype``, ``options``, ``payload`` of :func:`totgc_jax.plan_chunks`.
+    """
+    _check_batch(robot, limits, W, chunk_size, plan_kwargs, "plan_processes")
+    cores = sorted(os.sched_getaffinity(0))
+    count = len(cores) if processes is None else processes
+    if count < 1:
+        raise ValueError(f"processes must be >= 1, got {processes}")
+    B = len(W)
+    size = min(chunk_size, B)
+    firsts = list(range(0, B, size))
+    counts = [min(size, B - a) for a in firsts]
+    count = min(count, len(firsts))
+    context = multiprocessing.get_context("spawn")
+    queue = context.Queue()
+    for i in range(count):
+        queue.put(cores[i % len(cores)])
+    crash_once = os.environ.get(CRASH_ONCE_ENV) or None
+    chunks = [None] * len(firsts)
+    with ProcessPoolExecutor(count, mp_context=context, initializer=_pin_worker, initargs=(queue,)) as pool, \
+            _Bar(progress, len(firsts), "planning (processes)") as bar:
+        futures = {pool.submit(_plan_chunk, robot, limits, np.asarray(W[a:a + size], dtype=float), intervals_per_segment,
+                               size, plan_kwargs, k, crash_once): k for k, a in enumerate(firsts)}
+        for future in as_completed(futures):
+            k = futures[future]
+            chunks[k] = _chunk_or_error(future.result, k, counts[k])
+            bar.update()
+    return PlanResult(tuple(p for chunk in chunks for p in chunk))

@@ -1,9 +1,10 @@
-"""Fan-out on a local Ray cluster (totgc_jax/distributed.py): `totgc batch --ray` writes the npz of a
-local `totgc batch`; a chunk whose worker dies is rerun, every path is present exactly once.
+"""Fan-out over worker processes (totgc_jax/distributed.py): `totgc batch --processes` and `--ray` (a
+local Ray cluster) write the npz of a local `totgc batch`; a Ray chunk whose worker dies is rerun,
+every path is present exactly once; a dead local worker gives its paths the status worker_error.
 
 Tiny problems (ur5, 3 waypoints, 2 intervals per segment, 3 paths, chunks of 2: the last chunk is
 padded): the local batch compiles the solver once and fills the persistent compilation cache, from
-which every Ray worker loads it.
+which every worker loads it.
 """
 import sys
 import warnings
@@ -52,6 +53,57 @@ def assert_same_batch(data, local):
         np.testing.assert_allclose(data[k], local[k], rtol=1e-9, atol=1e-12)
     np.testing.assert_array_equal(data["waypoint_index"], local["waypoint_index"])
     np.testing.assert_array_equal(data["joint_names"], local["joint_names"])
+
+
+def test_cli_batch_in_processes_equals_local_batch(batch, capsys, monkeypatch):
+    """Two worker processes, one chunk each: the same npz as the local batch, the bar over the chunks."""
+    d, P, local = batch
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)
+    code = main(["batch", "--paths", str(d / "P.npy"), "--out", str(d / "processes.npz"), "--intervals-per-segment", K,
+                 "--chunk-size", CHUNK, "--processes", "2"])
+    assert code == 1  # path 1 is infeasible
+    assert "planning (processes)" in capsys.readouterr().err
+    with np.load(d / "processes.npz") as data:
+        assert_same_batch({k: data[k] for k in data.files}, local)
+
+
+def test_dead_local_worker_gives_worker_error(batch, tmp_path, monkeypatch):
+    """Every chunk kills its worker (os._exit) on its first try: no rerun, every path worker_error, in order."""
+    d, P, local = batch
+    monkeypatch.setenv(distributed.CRASH_ONCE_ENV, str(tmp_path))
+    robot = tg.load_robot("ur5")
+    result = tg.plan_processes(robot, tg.Limits.default(robot), P, int(K), chunk_size=int(CHUNK), processes=1)
+    assert result.status == [distributed.WORKER_ERROR] * 3
+    assert "chunk 0" in result[0].reason and "chunk 1" in result[2].reason
+
+
+def test_worker_is_pinned_to_the_core_it_takes():
+    """The pool's initializer takes the next core from the queue and pins the process to it."""
+    import os
+    import queue
+
+    cores = os.sched_getaffinity(0)
+    q = queue.Queue()
+    q.put(max(cores))
+    try:
+        distributed._pin_worker(q)
+        assert os.sched_getaffinity(0) == {max(cores)} and q.empty()
+    finally:
+        os.sched_setaffinity(0, cores)
+
+
+def test_bad_fan_out_requests_raise(tmp_path, capsys):
+    robot = tg.load_robot("ur5")
+    with pytest.raises(ValueError, match="processes must be >= 1"):
+        tg.plan_processes(robot, tg.Limits.default(robot), np.zeros((2, 3, 6)), 2, processes=0)
+    with pytest.raises(TypeError, match="plan_processes got unexpected keyword"):
+        tg.plan_processes(robot, tg.Limits.default(robot), np.zeros((2, 3, 6)), 2, chunksize=2)
+    np.save(tmp_path / "P.npy", np.zeros((2, 3, 6)))
+    code = main(["batch", "--paths", str(tmp_path / "P.npy"), "--out", str(tmp_path / "never.npz"), "--ray",
+                 "--processes", "2"])
+    err = capsys.readouterr().err
+    assert code == 2 and "--ray and --processes" in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "never.npz").exists()
 
 
 def test_cli_batch_on_ray_equals_local_batch(ray_cluster, batch, capsys, monkeypatch):
