@@ -68,7 +68,8 @@ def test_cli_batch_in_processes_equals_local_batch(batch, capsys, monkeypatch):
 
 
 def test_dead_local_worker_gives_worker_error(batch, tmp_path, monkeypatch):
-    """Every chunk kills its worker (os._exit) on its first try: no rerun, every path worker_error, in order."""
+    """Chunk 0 kills the only worker (os._exit): the pool is broken, nothing is rerun, and every path of
+    both chunks has the status worker_error naming its chunk, in order."""
     d, P, local = batch
     monkeypatch.setenv(distributed.CRASH_ONCE_ENV, str(tmp_path))
     robot = tg.load_robot("ur5")
