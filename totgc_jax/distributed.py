@@ -209,10 +209,17 @@ def _check_batch(robot, limits, W, chunk_size: int, plan_kwargs: dict, name: str
         raise TypeError(f"{name} got unexpected keyword argument(s) {sorted(unknown)}")
 
 
+def _cores() -> list:
+    """The CPU cores this process may run on (all of them where the OS has no affinity call)."""
+    return sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else list(range(os.cpu_count() or 1))
+
+
 def _pin_worker(cores) -> None:
     """Process-pool initializer: pin this worker to the next core from the queue ``cores``, before its
-    JAX runtime starts (XLA sizes its CPU thread pool from the process's CPU set)."""
-    os.sched_setaffinity(0, {cores.get()})
+    JAX runtime starts (XLA sizes its CPU thread pool from the process's CPU set); Linux only."""
+    core = cores.get()
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {core})
 
 
 def plan_processes(
@@ -226,7 +233,8 @@ def plan_processes(
     progress: bool = False,
     **plan_kwargs,
 ) -> PlanResult:
-    """Plan a batch W (B, N+1, n) in worker processes on this machine, each pinned to its own CPU core.
+    """Plan a batch W (B, N+1, n) in worker processes on this machine, each pinned to its own CPU core
+    (on Linux; elsewhere the workers are not pinned).
 
     The same paths, statuses and trajectories as ``tg.plan(robot, limits, W, intervals_per_segment,
     chunk_size=chunk_size)`` in one process, in input order, in less time on a multi-core CPU.
@@ -242,7 +250,7 @@ def plan_processes(
     ``dtype``, ``options``, ``payload`` of :func:`totgc_jax.plan_chunks`.
     """
     _check_batch(robot, limits, W, chunk_size, plan_kwargs, "plan_processes")
-    cores = sorted(os.sched_getaffinity(0))
+    cores = _cores()
     count = len(cores) if processes is None else processes
     if count < 1:
         raise ValueError(f"processes must be >= 1, got {processes}")
