@@ -78,6 +78,28 @@ def test_dead_local_worker_gives_worker_error(batch, tmp_path, monkeypatch):
     assert "chunk 0" in result[0].reason and "chunk 1" in result[2].reason
 
 
+def test_short_last_chunk_reuses_the_solver_and_solves_only_its_paths(batch, monkeypatch):
+    """A worker's last chunk of 1 path (chunks of 2) is solved as a batch of 2 with only that path
+    active: the solver of the full chunks, no copy of the path solved; the same result as the local batch."""
+    from totgc_jax import planner
+
+    d, P, local = batch
+    calls = []
+    solve_padded = planner._solve_padded
+
+    def spy(robot, limits, W, grid, options, warm_start, dtype, size):
+        calls.append((len(W), size))
+        return solve_padded(robot, limits, W, grid, options, warm_start, dtype, size)
+
+    monkeypatch.setattr(planner, "_solve_padded", spy)
+    robot = tg.load_robot("ur5")
+    (result,) = distributed._plan_chunk(robot, tg.Limits.default(robot), P[2:], int(K), int(CHUNK), {}, 1, None)
+    assert calls == [(1, 2)]
+    np.testing.assert_allclose(result.T, local["T"][2], rtol=1e-9)
+    with pytest.raises(ValueError, match="batch_size must be >= min"):
+        next(tg.plan_chunks(robot, tg.Limits.default(robot), P, int(K), chunk_size=2, batch_size=1))
+
+
 def test_worker_is_pinned_to_the_core_it_takes():
     """The pool's initializer takes the next core from the queue and pins the process to it."""
     import os

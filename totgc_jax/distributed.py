@@ -4,8 +4,8 @@
 The paths are split into chunks of ``chunk_size``; every chunk is one task that runs
 :func:`totgc_jax.plan_chunks` in a worker and returns its :class:`~totgc_jax.PathResult` s
 (NumPy arrays only: trajectories and certificates). Every chunk has the same shape (the last
-one is padded with copies of its first path, dropped again), so a worker compiles the solver
-once and reuses it for every later chunk it runs; the persistent compilation cache
+one is padded; on a CPU the padding costs no solve), so a worker compiles the solver once and
+reuses it for every later chunk it runs; the persistent compilation cache
 (``enable_compilation_cache``: ``TOTGC_CACHE_DIR`` or ``~/.cache/totgc_jax``) serves the workers
 started after the first. Results are placed by chunk index, so the gathered
 :class:`~totgc_jax.PlanResult` is in input order and holds every path exactly once, whatever the
@@ -79,14 +79,11 @@ def _plan_chunk(robot, limits, W, intervals_per_segment, size, kwargs, index, cr
     from .planner import plan_chunks
 
     enable_compilation_cache()
-    W = np.asarray(W, dtype=float)
-    b = len(W)
-    if b < size:  # the shape of every other chunk: one compile per worker
-        W = np.concatenate([W, np.repeat(W[:1], size - b, axis=0)])
-    results = []
-    for _, chunk in plan_chunks(robot, limits, W, intervals_per_segment, chunk_size=size, **kwargs):
+    results = []  # batch_size: a short last chunk reuses the solver of every other one
+    for _, chunk in plan_chunks(robot, limits, np.asarray(W, dtype=float), intervals_per_segment, chunk_size=size,
+                                batch_size=size, **kwargs):
         results.extend(chunk.paths)
-    return results[:b]
+    return results
 
 
 def plan_ray(

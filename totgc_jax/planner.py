@@ -361,13 +361,16 @@ def plan_chunks(
     options: alm.ALMOptions = alm.ALMOptions(),
     progress: bool = False,
     payload=None,
+    batch_size: Optional[int] = None,
 ) -> Iterator[Tuple[np.ndarray, PlanResult]]:
     """Plan a batch W (B, N+1, n) in chunks of ``chunk_size`` paths; yields (indices, PlanResult) per chunk.
 
     Every chunk is solved with the same batch shape (the last one padded), so the
     solve compiles once; memory stays bounded by one chunk whatever B is (W may be
     a memory-mapped array). ``progress`` shows a tqdm bar over the paths. ``payload``: as for
-    :func:`plan`, the same for every path.
+    :func:`plan`, the same for every path. batch_size: that batch shape (default
+    min(chunk_size, B)); a larger one lets a call with fewer paths reuse the solver compiled for
+    it (on a CPU the padding costs no solve).
     """
     limits.validate(robot)
     check_warm_start(warm_start)
@@ -376,7 +379,10 @@ def plan_chunks(
     if chunk_size < 1:
         raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
     B = W.shape[0]
-    size = min(chunk_size, B)
+    step = min(chunk_size, B)
+    size = step if batch_size is None else batch_size
+    if size < step:
+        raise ValueError(f"batch_size must be >= min(chunk_size, B) = {step}, got {batch_size}")
     grid = Grid.make(intervals_per_segment, W.shape[1] - 1)
     robot = _payload.load(robot, payload, grid.N)
     if limits.tool_speed is not None:
@@ -387,8 +393,8 @@ def plan_chunks(
 
         bar = tqdm(total=B, unit="path", desc="planning")
     try:
-        for first in range(0, B, size):
-            Wc = _validate_waypoints(robot, np.asarray(W[first:first + size]))
+        for first in range(0, B, step):
+            Wc = _validate_waypoints(robot, np.asarray(W[first:first + step]))
             reasons = [infeasibility(robot, limits, Wp) for Wp in Wc]
             results = [PathResult(np.nan, INFEASIBLE, None, None, reason=r) for r in reasons]
             todo = [i for i, r in enumerate(reasons) if not r]
