@@ -29,12 +29,12 @@ import multiprocessing
 import os
 import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from typing import Optional, Sequence, Union
+from typing import Optional, Sequence, Tuple, Union
 
 import numpy as np
 
 from .limits import Limits
-from .planner import PathResult, PlanResult
+from .planner import PathResult, PlanResult, Progress
 from .robot.model import Robot
 
 #: status of the paths of a chunk whose task failed for good (retries spent, or an exception)
@@ -113,8 +113,7 @@ def plan_ray(
     """
     ray = import_ray()
     _check_batch(robot, limits, W, chunk_size, plan_kwargs, "plan_ray")
-    B = len(W)
-    size = min(chunk_size, B)
+    size, parts = _split(W, chunk_size)
     started = False
     if not ray.is_initialized():
         _check_reachable(address)
@@ -133,10 +132,9 @@ def plan_ray(
         task = ray.remote(_plan_chunk).options(**options)
         robot_ref, limits_ref = ray.put(robot), ray.put(limits)
         crash_once = os.environ.get(CRASH_ONCE_ENV) or None
-        firsts = list(range(0, B, size))
-        refs = [task.remote(robot_ref, limits_ref, np.asarray(W[a:a + size], dtype=float), intervals_per_segment, size,
-                            plan_kwargs, k, crash_once) for k, a in enumerate(firsts)]
-        chunks = _gather(ray, refs, [min(size, B - a) for a in firsts], progress)
+        refs = [task.remote(robot_ref, limits_ref, Wk, intervals_per_segment, size, plan_kwargs, k, crash_once)
+                for k, Wk in enumerate(parts)]
+        chunks = _gather(ray, refs, [len(Wk) for Wk in parts], progress)
     finally:
         if started:
             ray.shutdown()
@@ -147,7 +145,7 @@ def _gather(ray, refs, counts, progress: bool) -> list:
     """The results of the chunk tasks ``refs`` in their order; a failed chunk: ``counts[k]`` error results."""
     index = {ref: k for k, ref in enumerate(refs)}
     chunks = [None] * len(refs)
-    with _Bar(progress, len(refs), "planning (ray)") as bar:
+    with Progress(progress, len(refs), "planning (ray)", "chunk") as bar:
         pending = list(refs)
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
@@ -172,26 +170,11 @@ def _chunk_or_error(get, k: int, count: int) -> list:
         return [PathResult(np.nan, WORKER_ERROR, None, None, reason=reason)] * count
 
 
-class _Bar:
-    """A tqdm bar over the chunks when ``progress``, else nothing (a context manager either way)."""
-
-    def __init__(self, progress: bool, total: int, desc: str):
-        self.bar = None
-        if progress:
-            from tqdm.auto import tqdm
-
-            self.bar = tqdm(total=total, unit="chunk", desc=desc)
-
-    def update(self):
-        if self.bar is not None:
-            self.bar.update(1)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        if self.bar is not None:
-            self.bar.close()
+def _split(W, chunk_size: int) -> Tuple[int, list]:
+    """(size, chunks): W (B, N+1, n) cut into float arrays of ``size`` = min(chunk_size, B) paths, the last
+    one shorter when B is no multiple of it."""
+    size = min(chunk_size, len(W))
+    return size, [np.asarray(W[a:a + size], dtype=float) for a in range(0, len(W), size)]
 
 
 def _check_batch(robot, limits, W, chunk_size: int, plan_kwargs: dict, name: str) -> None:
@@ -251,23 +234,20 @@ def plan_processes(
     count = len(cores) if processes is None else processes
     if count < 1:
         raise ValueError(f"processes must be >= 1, got {processes}")
-    B = len(W)
-    size = min(chunk_size, B)
-    firsts = list(range(0, B, size))
-    counts = [min(size, B - a) for a in firsts]
-    count = min(count, len(firsts))
+    size, parts = _split(W, chunk_size)
+    count = min(count, len(parts))
     context = multiprocessing.get_context("spawn")
     queue = context.Queue()
     for i in range(count):
         queue.put(cores[i % len(cores)])
     crash_once = os.environ.get(CRASH_ONCE_ENV) or None
-    chunks = [None] * len(firsts)
+    chunks = [None] * len(parts)
     with ProcessPoolExecutor(count, mp_context=context, initializer=_pin_worker, initargs=(queue,)) as pool, \
-            _Bar(progress, len(firsts), "planning (processes)") as bar:
-        futures = {pool.submit(_plan_chunk, robot, limits, np.asarray(W[a:a + size], dtype=float), intervals_per_segment,
-                               size, plan_kwargs, k, crash_once): k for k, a in enumerate(firsts)}
+            Progress(progress, len(chunks), "planning (processes)", "chunk") as bar:
+        futures = {pool.submit(_plan_chunk, robot, limits, Wk, intervals_per_segment, size, plan_kwargs, k, crash_once): k
+                   for k, Wk in enumerate(parts)}
         for future in as_completed(futures):
             k = futures[future]
-            chunks[k] = _chunk_or_error(future.result, k, counts[k])
+            chunks[k] = _chunk_or_error(future.result, k, len(parts[k]))
             bar.update()
     return PlanResult(tuple(p for chunk in chunks for p in chunk))

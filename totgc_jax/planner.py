@@ -349,6 +349,28 @@ def _path_result(robot, limits, grid, sol: Solution, j: int, W) -> PathResult:
                       int(np.sum(sol.warm_start_iterations[j])))
 
 
+class Progress:
+    """A tqdm bar of ``total`` ``unit`` s when ``progress``, else nothing; a context manager either way."""
+
+    def __init__(self, progress: bool, total: int, desc: str, unit: str):
+        self.bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=total, unit=unit, desc=desc)
+
+    def update(self, count: int = 1):
+        if self.bar is not None:
+            self.bar.update(count)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self.bar is not None:
+            self.bar.close()
+
+
 def plan_chunks(
     robot: Robot,
     limits: Limits,
@@ -387,12 +409,7 @@ def plan_chunks(
     robot = _payload.load(robot, payload, grid.N)
     if limits.tool_speed is not None:
         limits.tool_speed.check_segments(grid.N)
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=B, unit="path", desc="planning")
-    try:
+    with Progress(progress, B, "planning", "path") as bar:
         for first in range(0, B, step):
             Wc = _validate_waypoints(robot, np.asarray(W[first:first + step]))
             reasons = [infeasibility(robot, limits, Wp) for Wp in Wc]
@@ -402,12 +419,8 @@ def plan_chunks(
                 sol = _solve_padded(robot, limits, Wc[todo], grid, options, warm_start, dtype, size)
                 for j, i in enumerate(todo):
                     results[i] = _path_result(robot, limits, grid, sol, j, Wc[i])
-            if bar is not None:
-                bar.update(len(Wc))
+            bar.update(len(Wc))
             yield np.arange(first, first + len(Wc)), PlanResult(tuple(results))
-    finally:
-        if bar is not None:
-            bar.close()
 
 
 def plan(
