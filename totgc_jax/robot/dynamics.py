@@ -31,6 +31,15 @@ def _mtv(xp, R, v):
     return xp.einsum("...ji,...j->...i", R, v)
 
 
+def _cross(xp, a, b):
+    """a x b over the last axis (3), broadcast: ``jnp.cross`` under JAX; under NumPy the products
+    written out (np.cross moves axes around every call: 3x slower on the certifier's node arrays)."""
+    if xp is not np:
+        return xp.cross(a, b)
+    a0, a1, a2, b0, b1, b2 = a[..., 0], a[..., 1], a[..., 2], b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def _axis_rotation(xp, axis, angle):
     """Rotation matrix about unit ``axis`` (3,) by ``angle`` (...,) (Rodrigues)."""
     c, s = xp.cos(angle)[..., None, None], xp.sin(angle)[..., None, None]
@@ -97,16 +106,16 @@ def _forward(xp, parent, joint, q, qd, qdd):
     R, p = _joint_pose(xp, R0, p0, a, revolute, q)
     sw, sv = a * revolute, a * (1.0 - revolute)  # motion subspace S = (sw, sv)
     qd, qdd = qd[..., None], qdd[..., None]
-    w, v = _mtv(xp, R, wp), _mtv(xp, R, vp + xp.cross(wp, p))
-    dw = _mtv(xp, R, dwp) + sw * qdd + xp.cross(w, sw * qd)
-    dv = _mtv(xp, R, dvp + xp.cross(dwp, p)) + sv * qdd + xp.cross(w, sv * qd) + xp.cross(v, sw * qd)
+    w, v = _mtv(xp, R, wp), _mtv(xp, R, vp + _cross(xp, wp, p))
+    dw = _mtv(xp, R, dwp) + sw * qdd + _cross(xp, w, sw * qd)
+    dv = _mtv(xp, R, dvp + _cross(xp, dwp, p)) + sv * qdd + _cross(xp, w, sv * qd) + _cross(xp, v, sw * qd)
     w, v = w + sw * qd, v + sv * qd
     # body force f = I a + v x* I v, with I the spatial inertia at the joint origin
-    h_lin = m[..., None] * (v + xp.cross(w, c))
-    h_ang = _mv(xp, Ic, w) + xp.cross(c, h_lin)
-    a_lin = m[..., None] * (dv + xp.cross(dw, c))
-    a_ang = _mv(xp, Ic, dw) + xp.cross(c, a_lin)
-    return (w, v, dw, dv), (R, p, a_lin + xp.cross(w, h_lin), a_ang + xp.cross(w, h_ang) + xp.cross(v, h_lin))
+    h_lin = m[..., None] * (v + _cross(xp, w, c))
+    h_ang = _mv(xp, Ic, w) + _cross(xp, c, h_lin)
+    a_lin = m[..., None] * (dv + _cross(xp, dw, c))
+    a_ang = _mv(xp, Ic, dw) + _cross(xp, c, a_lin)
+    return (w, v, dw, dv), (R, p, a_lin + _cross(xp, w, h_lin), a_ang + _cross(xp, w, h_ang) + _cross(xp, v, h_lin))
 
 
 def _backward(xp, child, body, a, revolute):
@@ -116,7 +125,7 @@ def _backward(xp, child, body, a, revolute):
     f, t = f + child[0], t + child[1]
     tau = xp.sum(f * a * (1.0 - revolute) + t * a * revolute, axis=-1)
     fp = _mv(xp, R, f)
-    return (fp, _mv(xp, R, t) + xp.cross(p, fp)), tau
+    return (fp, _mv(xp, R, t) + _cross(xp, p, fp)), tau
 
 
 def _rnea(xp, robot: Robot, q, qd, qdd, gravity: bool):
@@ -217,7 +226,7 @@ def _point_velocity(xp, robot: Robot, q, qd, frame: str, point):
     while i >= 0:
         a = _mv(xp, Rs[i], xp.asarray(robot.axis[i], dt))
         qdi = qd[..., i : i + 1]
-        v = v + (a * qdi if robot.joint_types[i] == PRISMATIC else xp.cross(a, x - ps[i]) * qdi)
+        v = v + (a * qdi if robot.joint_types[i] == PRISMATIC else _cross(xp, a, x - ps[i]) * qdi)
         i = robot.parents[i]
     return v
 
