@@ -185,18 +185,29 @@ def test_numpy_dynamics_match_pinocchio(case):
     assert g.shape == (case.robot.n,) and rel_err(g[None], case.g[:1]) <= TOL["float64"]
 
 
-def test_derivatives_match_pinocchio(case):
-    """jacfwd of RNEA wrt (q, qd, qdd) against computeRNEADerivatives (M symmetrised)."""
-    model, data = case.model, case.model.createData()
-    q, qd, qdd = (x[:N_DERIV] for x in (case.q, case.qd, case.qdd))
+def pinocchio_derivatives(model, q, qd, qdd):
+    """computeRNEADerivatives per sample: (dq, dqd, dqdd) each (N, n, n), M symmetrised."""
+    data = model.createData()
     ref = [np.array(r) for r in zip(*[[np.array(d) for d in pin.computeRNEADerivatives(model, data, *x)]
                                       for x in zip(q, qd, qdd)])]
     ref[2] = np.array([symmetrised(M) for M in ref[2]])
+    return ref
+
+
+def test_derivatives_match_pinocchio(case):
+    """jacfwd of RNEA wrt (q, qd, qdd), and the analytic inverse_dynamics_derivatives, against
+    computeRNEADerivatives."""
+    q, qd, qdd = (x[:N_DERIV] for x in (case.q, case.qd, case.qdd))
+    ref = pinocchio_derivatives(case.model, q, qd, qdd)
+    robot = structure_only(case.robot)
     with jax.enable_x64(True):
-        ours = rnea_jacobians(structure_only(case.robot), q, qd, qdd)
+        ad = rnea_jacobians(robot, q, qd, qdd)
+        tau, *analytic = jax.jit(dyn.inverse_dynamics_derivatives)(robot, q, qd, qdd)
+    for name, ours in (("jacfwd", ad), ("analytic", analytic)):
         errs = {k: rel_err(a, b) for k, a, b in zip(("dq", "dqd", "dqdd"), ours, ref)}
-    print(f"{case.robot.name} derivative max rel err: " + ", ".join(f"{k} {v:.1e}" for k, v in errs.items()))
-    assert max(errs.values()) <= 1e-8, errs
+        print(f"{case.robot.name} {name} derivative max rel err: " + ", ".join(f"{k} {v:.1e}" for k, v in errs.items()))
+        assert max(errs.values()) <= 1e-8, errs
+    assert rel_err(tau, case.tau[:N_DERIV]) <= TOL["float64"]
 
 
 @pytest.fixture(scope="module")
@@ -297,6 +308,31 @@ def test_mixed_joints_match_pinocchio(tmp_path):
         assert rel_err(tau, c.tau) <= 1e-10
         assert rel_err(dyn.inverse_dynamics64(robot, c.q, c.qd, c.qdd), c.tau) <= 1e-10
         assert max(float(np.abs(a - b).max()) for a, b in zip(poses, ref)) <= 1e-10
+
+
+@pytest.mark.parametrize("tree", [False, True])
+def test_derivatives_with_prismatic_joints_match_pinocchio(tmp_path, tree):
+    """inverse_dynamics_derivatives with revolute and prismatic joints on unaligned axes, on a serial
+    chain (the analytic recursion) and on a tree (j3 hangs off link a: reverse passes), in float64 and
+    float32."""
+    inertia = lambda m, c: (m, c, (0.03, 0.004, -0.002, 0.02, 0.003, 0.025))  # noqa: E731
+    links = {"base": None, "a": inertia(2.0, (0.1, 0.05, 0.2)), "b": inertia(1.5, (0.0, -0.1, 0.1)),
+             "c": inertia(0.8, (0.2, 0.0, -0.05))}
+    joints = [
+        ("j1", "revolute", "base", "a", (0.0, 0.0, 0.3), (0.1, -0.2, 0.3), (0.6, 0.0, 0.8)),
+        ("j2", "prismatic", "a", "b", (0.2, 0.1, 0.4), (0.0, 0.5, 0.0), (0.0, 0.6, 0.8)),
+        ("j3", "revolute", "a" if tree else "b", "c", (0.0, 0.3, 0.0), (0.3, 0.0, -0.4), (0.0, 1.0, 0.0)),
+    ]
+    robot = load_urdf(tmp_path, "chain", links, joints)
+    assert robot.parents == ((-1, 0, 0) if tree else (-1, 0, 1))
+    c = make_case(robot, pinocchio_model(robot), n=50)
+    ref = pinocchio_derivatives(c.model, c.q, c.qd, c.qdd)
+    for dtype in ("float64", "float32"):
+        with jax.enable_x64(dtype == "float64"):
+            tau, *ours = jax.jit(dyn.inverse_dynamics_derivatives)(robot, *(x.astype(dtype) for x in (c.q, c.qd, c.qdd)))
+            assert tau.dtype == dtype and all(d.shape == (50, 3, 3) for d in ours)
+            assert rel_err(tau, c.tau) <= TOL[dtype]
+            assert max(rel_err(a, b) for a, b in zip(ours, ref)) <= (1e-10 if dtype == "float64" else 1e-4)
 
 
 # ---------------------------------------------------------------- closed forms

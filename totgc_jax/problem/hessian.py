@@ -22,8 +22,8 @@ model built from the problem's structure instead of dense AD:
   windows that cover it).
 - *Torques enter by their Jacobian only* (Gauss-Newton in the inverse dynamics): the torque rows'
   curvature in P is J_tau^T D J_tau per node, D their curvature in the torques (diagonal: every row
-  reads one torque), J_tau from n reverse passes whose cotangent seeds one joint at every node at
-  once; the second derivatives of the inverse dynamics are left out.
+  reads one torque), J_tau (with the torques) from the analytic derivatives of the inverse dynamics
+  (robot.dynamics.inverse_dynamics_derivatives); their second derivatives are left out.
 - *The curvature of the state map* weighted by the merit's gradient in P: P is linear in a
   segment's other variables for a fixed duration, so one Hessian-vector product per segment (the
   duration's row and column).
@@ -105,7 +105,7 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
         return rms_weight * nlp.rms_values(_states(P, dur, m), qd2, tau2, rest, limits, temperature)
 
     # the merit and its gradient from one pass through each part: the torques, the peak rows, the RMS rows
-    tau, torque_vjp = jax.vjp(lambda P: _torques(robot, P), P)  # the torques, and their reverse pass below
+    tau, J_tau = _torque_jacobian(robot, P)  # (M, 9, n), (M, 9, n, 3n)
     qd2, tau2 = P[..., n:2 * n] ** 2, tau**2
     g_peak, peak_vjp = jax.vjp(lambda P, dur, tau: nlp.peak_values(_states(P, dur, m), tau, limits, robot), P, dur, tau)
     mu_peak, a_peak = _weights(lam_peak + rho * g_peak, rho, width)
@@ -140,9 +140,6 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
         return jax.jvp(lambda P: grad_P(P, tau), (P,), (e,))[1]
 
     Hcols = jax.lax.map(seeded, jnp.arange(3 * n))  # (3n, M, 9, 3n)
-    # a node's torque reads that node alone: n reverse passes, each with joint k's cotangent at every node
-    Jrows = jax.lax.map(lambda k: torque_vjp(jnp.zeros_like(tau).at[..., k].set(1.0))[0], jnp.arange(n))
-    J_tau = jnp.moveaxis(Jrows, 0, -2)  # (M, 9, n, 3n)
     cP = cP + jnp.einsum("mjnb,mjn->mjb", J_tau, c_torque)
     # every row reads P or a torque, and a torque row one torque: the curvature in the torques is
     # diagonal, one Hessian-vector product with a tangent of ones
@@ -227,3 +224,10 @@ def _torques(robot, P):
     segment's payload: robot.payload.torques, as nlp.node_torques)."""
     n = P.shape[-1] // 3
     return _payload.torques(robot, P[..., :n], P[..., n:2 * n], P[..., 2 * n:])
+
+
+def _torque_jacobian(robot, P):
+    """`_torques` (M, 9, n) and their Jacobian in the node states P, (M, 9, n, 3n)."""
+    n = P.shape[-1] // 3
+    tau, dq, dqd, dqdd = _payload.torque_derivatives(robot, P[..., :n], P[..., n:2 * n], P[..., 2 * n:])
+    return tau, jnp.concatenate([dq, dqd, dqdd], axis=-1)

@@ -162,6 +162,115 @@ def _rnea(xp, robot: Robot, q, qd, qdd, gravity: bool):
 
 
 @jax.jit
+def inverse_dynamics_derivatives(robot: Robot, q, qd, qdd):
+    """Joint torques and their first derivatives: (tau (..., n), d tau/dq, d tau/dqd, d tau/dqdd = M(q)),
+    the three Jacobians (..., n, n), row i the torque of joint i, column j the joint differentiated.
+
+    A serial chain by the analytic recursion of Carpentier and Mansard (2018, Pinocchio's
+    ``computeRNEADerivatives``) in the base frame, two scans over the joints, about twice as fast
+    as n reverse passes of `inverse_dynamics` on the planner's node arrays; a tree by those reverse
+    passes. Gravity included; units those of `inverse_dynamics` per unit of q, qd, qdd.
+    """
+    q, qd, qdd = _check(robot, q, qd, qdd)
+    if robot.parents == tuple(range(-1, robot.n - 1)):
+        return _rnea_derivatives_serial(robot, q, qd, qdd)
+    tau, vjp = jax.vjp(lambda *x: _rnea(jnp, robot, *x, True), q, qd, qdd)
+    rows = jax.lax.map(lambda k: jnp.stack(vjp(jnp.zeros_like(tau).at[..., k].set(1.0))), jnp.arange(robot.n))
+    dq, dqd, dqdd = jnp.moveaxis(rows, 0, -2)  # (3, ..., n, n): rows k
+    return tau, dq, dqd, dqdd
+
+
+def _skew(v):
+    """(..., 3) -> (..., 3, 3), skew(v) x = v x x."""
+    z = jnp.zeros_like(v[..., 0])
+    return jnp.stack([jnp.stack([z, -v[..., 2], v[..., 1]], -1), jnp.stack([v[..., 2], z, -v[..., 0]], -1),
+                      jnp.stack([-v[..., 1], v[..., 0], z], -1)], -2)
+
+
+def _blocks(a, b, c, d):
+    """The 6 x 6 matrix [[a, b], [c, d]] of (..., 3, 3) blocks."""
+    return jnp.concatenate([jnp.concatenate([a, b], -1), jnp.concatenate([c, d], -1)], -2)
+
+
+def _motion_cross(v, m):
+    """v x m of spatial motions (..., 6), (linear, angular) components, as Pinocchio orders them."""
+    return jnp.concatenate([jnp.cross(v[..., 3:], m[..., :3]) + jnp.cross(v[..., :3], m[..., 3:]),
+                            jnp.cross(v[..., 3:], m[..., 3:])], -1)
+
+
+def _force_cross(v, f):
+    """v x* f: motion v (..., 6) acting on force f (..., 6)."""
+    return jnp.concatenate([jnp.cross(v[..., 3:], f[..., :3]),
+                            jnp.cross(v[..., 3:], f[..., 3:]) + jnp.cross(v[..., :3], f[..., :3])], -1)
+
+
+def _motion_cross_matrix(v):
+    """(..., 6, 6) matrix of m -> v x m."""
+    w = _skew(v[..., 3:])
+    return _blocks(w, _skew(v[..., :3]), jnp.zeros_like(w), w)
+
+
+def _rnea_derivatives_serial(robot: Robot, q, qd, qdd):
+    """`inverse_dynamics_derivatives` of a serial chain: a forward scan for every joint's motion
+    subspace S, velocity, acceleration (gravity as the base's), world inertia Y, body force, and the
+    columns dV/dq, dA/dq, dA/dqd, dY; a backward scan accumulating the subtree inertias and forces
+    and giving row i (j >= i) and column i (j > i) of each Jacobian."""
+    dt, batch, n = q.dtype, q.shape[:-1], robot.n
+    R0, p0, a, revolute, mass, com, Ic = _joint_parameters(jnp, robot, dt)
+    eye = jnp.eye(3, dtype=dt)
+    zero = jnp.zeros(batch + (6,), dt)
+    gravity = jnp.concatenate([-jnp.asarray(robot.gravity_vector, dt), jnp.zeros(3, dt)])
+    start = (jnp.broadcast_to(eye, batch + (3, 3)), jnp.zeros(batch + (3,), dt), zero, jnp.broadcast_to(gravity, zero.shape))
+
+    def forward(parent, xs):
+        (R0i, p0i, ai, rev, m, c, I), (qi, qdi, qddi) = xs
+        Rp, pp, vp, ap = parent  # parent's world pose, spatial velocity and acceleration (gravity included)
+        Rl, pl = _joint_pose(jnp, R0i, p0i, ai, rev, qi)
+        R, p = Rp @ Rl, pp + _mv(jnp, Rp, pl)
+        z = _mv(jnp, R, ai)
+        S = jnp.concatenate([jnp.cross(p, z) * rev + z * (1.0 - rev), z * rev], -1)
+        v = vp + S * qdi[..., None]
+        acc = ap + S * qddi[..., None] + _motion_cross(v, S * qdi[..., None])
+        C = _skew(p + _mv(jnp, R, c))  # the centre of mass, in the base frame
+        Y = _blocks(m * jnp.broadcast_to(eye, C.shape), -m * C, m * C, R @ I @ jnp.swapaxes(R, -1, -2) - m * C @ C)
+        h = _mv(jnp, Y, v)
+        f = _mv(jnp, Y, acc) + _force_cross(v, h)
+        dVdq = _motion_cross(vp, S)
+        dAdq = _motion_cross(ap, S) + _motion_cross(vp, dVdq)
+        dAdv = _motion_cross(v, S) + dVdq
+        X = _motion_cross_matrix(v)
+        hl, ha = _skew(-h[..., :3]), _skew(-h[..., 3:])
+        dY = -jnp.swapaxes(X, -1, -2) @ Y - Y @ X + _blocks(jnp.zeros_like(hl), hl, hl, ha)
+        return (R, p, v, acc), (S, Y, dY, f, dVdq, dAdq, dAdv)
+
+    joints = tuple(jnp.moveaxis(x, -1, 0) for x in (q, qd, qdd))
+    _, per_joint = jax.lax.scan(forward, start, ((R0, p0, a, revolute, mass, com, Ic), joints))
+    cols = jnp.zeros(batch + (6, n), dt)
+    dot = lambda cols, m: jnp.einsum("...aj,...a->...j", cols, m)  # (..., n): m . column j
+
+    def backward(child, xs):
+        Yc, dYc, fc, dFda, dYtS, dFdq, dFdv = child
+        i, (S, Y, dY, f, dVdq, dAdq, dAdv) = xs
+        Y, dY, f = Y + Yc, dY + dYc, f + fc  # of the subtree of joint i
+        dFda = dFda.at[..., i].set(_mv(jnp, Y, S))
+        dYtS = dYtS.at[..., i].set(_mv(jnp, jnp.swapaxes(dY, -1, -2), S))
+        dFdq = dFdq.at[..., i].set(_mv(jnp, dY, dVdq) + _mv(jnp, Y, dAdq))
+        dFdv = dFdv.at[..., i].set(_mv(jnp, dY, S) + _mv(jnp, Y, dAdv))
+        out = (jnp.sum(S * f, -1), dot(dFda, S), dot(dFdq, S), dot(dFda, dAdq) + dot(dYtS, dVdq),
+               dot(dFdv, S), dot(dFda, dAdv) + dot(dYtS, S))
+        dFdq = dFdq.at[..., i].add(_force_cross(S, f))
+        return (Y, dY, f, dFda, dYtS, dFdq, dFdv), out
+
+    child = (jnp.zeros_like(per_joint[1][0]),) * 2 + (zero, cols, cols, cols, cols)
+    _, (tau, M, dq_row, dq_col, dv_row, dv_col) = jax.lax.scan(backward, child, (jnp.arange(n), per_joint), reverse=True)
+    k = jnp.arange(n)
+    upper = k[:, None] <= k[None, :]
+    rows = lambda x: jnp.moveaxis(x, 0, -2)  # (n, ..., n) -> (..., n, n), row i from scan step i
+    sym = lambda r, c: jnp.where(upper, rows(r), jnp.swapaxes(rows(c), -1, -2))  # rows j >= i, columns below
+    return jnp.moveaxis(tau, 0, -1), sym(dq_row, dq_col), sym(dv_row, dv_col), sym(M, M)
+
+
+@jax.jit
 def gravity(robot: Robot, q):
     """Generalised gravity torque G(q), shape (..., n)."""
     (q,) = _check(robot, q)

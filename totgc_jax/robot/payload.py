@@ -297,19 +297,33 @@ def torques(robot, q, qd, qdd):
     parameters in one vmapped call (the same Newton-Euler code)."""
     from .dynamics import inverse_dynamics
 
+    return _per_segment(inverse_dynamics, robot, q, qd, qdd)
+
+
+def torque_derivatives(robot, q, qd, qdd):
+    """`torques` and their Jacobians in q, qd and qdd (``dynamics.inverse_dynamics_derivatives``):
+    tau (M, ..., n) and three (M, ..., n, n), each segment's with its payload."""
+    from .dynamics import inverse_dynamics_derivatives
+
+    return _per_segment(inverse_dynamics_derivatives, robot, q, qd, qdd)
+
+
+def _per_segment(fn, robot, q, qd, qdd):
+    """fn(robot, q, qd, qdd) of states (M, ..., n) with a leading interval axis, a LoadedRobot's
+    segments each with its own inertial parameters (one vmapped call); its outputs (M, ...)."""
     if not isinstance(robot, LoadedRobot):
-        return inverse_dynamics(robot, q, qd, qdd)
+        return fn(robot, q, qd, qdd)
     q, qd, qdd = jnp.broadcast_arrays(q, qd, qdd)
-    N = robot.N
-    shape = q.shape
-    split = lambda a: a.reshape((N, shape[0] // N) + shape[1:])
+    N, M = robot.N, q.shape[0]
+    split = lambda a: a.reshape((N, M // N) + a.shape[1:])
     mass, com, inertia = robot.segment_parameters(q.dtype)
     base = robot.robot
 
     def one(m, c, I, q, qd, qdd):
-        return inverse_dynamics(dataclasses.replace(base, mass=m, com=c, inertia=I), q, qd, qdd)
+        return fn(dataclasses.replace(base, mass=m, com=c, inertia=I), q, qd, qdd)
 
-    return jax.vmap(one)(mass, com, inertia, split(q), split(qd), split(qdd)).reshape(shape)
+    out = jax.vmap(one)(mass, com, inertia, split(q), split(qd), split(qdd))
+    return jax.tree_util.tree_map(lambda a: a.reshape((M,) + a.shape[2:]), out)
 
 
 def rest_gravity(robot, W):
