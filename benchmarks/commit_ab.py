@@ -32,7 +32,7 @@ def _git(*args, cwd=ROOT) -> str:
 def _run(tree: Path, args, out: Path, cache: str) -> dict:
     env = dict(os.environ, PYTHONPATH=str(tree), TOTGC_CACHE_DIR=cache)
     cmd = [sys.executable, str(ROOT / "benchmarks" / "solver_options.py"), "--limit-set", args.limit_set,
-           "--paths", *map(str, args.paths), "--name", str(out)]
+           "--paths", *map(str, args.paths), "--waypoints", str(args.waypoints), "--name", str(out)]
     subprocess.run(cmd, cwd=tree, env=env, check=True, capture_output=True)
     return json.loads(out.with_suffix(".json").read_text())
 
@@ -42,6 +42,7 @@ def main(argv=None):
     ap.add_argument("--baseline", required=True, help="the commit to compare this tree with")
     ap.add_argument("--limit-set", choices=("A", "B"), default="B")
     ap.add_argument("--paths", type=int, nargs="+", default=[0, 1, 2, 3])
+    ap.add_argument("--waypoints", type=int, default=10)
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--name", default=None)
     args = ap.parse_args(argv)
@@ -57,16 +58,17 @@ def main(argv=None):
             for r in range(args.rounds):
                 for label, t in (("baseline", tree), ("this", ROOT)):
                     res = _run(t, args, Path(tmp) / f"{label}_{r}", tempfile.mkdtemp(dir=tmp))
-                    out["rounds"].append(dict(round=r, tree=label, runs=res["runs"]))
+                    first = res["first_call_s"]["{}"]
+                    out["rounds"].append(dict(round=r, tree=label, runs=res["runs"], first_call_s=first))
                     total = sum(x["wall_s"] for x in res["runs"])
-                    print(f"round {r} {label}: {total:.1f} s, steps {sum(x['inner'] + x['warm_start_inner'] for x in res['runs'])}",
-                          flush=True)
+                    print(f"round {r} {label}: {total:.1f} s, steps {sum(x['inner'] + x['warm_start_inner'] for x in res['runs'])}, "
+                          f"first call (compile included) {first:.1f} s", flush=True)
         finally:
             _git("worktree", "remove", "--force", str(tree))
     out["machine_after"] = machine()
     wall = lambda label, r=None: sum(x["wall_s"] for rd in out["rounds"] if rd["tree"] == label
                                      and (r is None or rd["round"] == r) for x in rd["runs"])
-    md = [f"# This tree ({head}) against {base}: ur5 set {args.limit_set}, paths {args.paths}, 10 waypoints x 10 intervals", "",
+    md = [f"# This tree ({head}) against {base}: ur5 set {args.limit_set}, paths {args.paths}, {args.waypoints} waypoints x 10 intervals", "",
           f"- command: `{out['command']}`", f"- date: {out['date']}",
           f"- machine: {out['machine']['cores']} cores, load average before "
           f"{', '.join(f'{x:.1f}' for x in out['machine']['load_average'])}, after "
@@ -76,8 +78,10 @@ def main(argv=None):
         for x in rd["runs"]:
             md.append(f"| {rd['round']} | {out['trees'][rd['tree']]} | {x['path']} | {x['T']:.6f} | {x['status']} | "
                       f"{x['inner']} ({x['warm_start_inner']}) | {x['wall_s']:.2f} |")
+    first = {(rd["tree"], rd["round"]): rd["first_call_s"] for rd in out["rounds"]}
     md += [""] + [f"- round {r}: {wall('baseline', r):.1f} s against {wall('this', r):.1f} s, "
-                  f"{wall('baseline', r) / wall('this', r):.2f}x" for r in range(args.rounds)]
+                  f"{wall('baseline', r) / wall('this', r):.2f}x; first call, compile included: "
+                  f"{first['baseline', r]:.1f} s against {first['this', r]:.1f} s" for r in range(args.rounds)]
     md.append(f"- all rounds: {wall('baseline'):.1f} s against {wall('this'):.1f} s, {wall('baseline') / wall('this'):.2f}x")
     write_results(args.name or f"commit_ab_{args.limit_set}", out, md)
 

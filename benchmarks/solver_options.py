@@ -47,7 +47,9 @@ def main(argv=None):
         fields = json.loads(text)
         warm_start = fields.pop("warm_start", True)  # plan()'s warm_start: true or false
         options = ALMOptions(**fields)
-        tg.plan(robot, limits, P[args.paths[0]], 10, options=options, warm_start=warm_start)  # compile, untimed
+        t0 = time.perf_counter()
+        tg.plan(robot, limits, P[args.paths[0]], 10, options=options, warm_start=warm_start)  # compile, not in the runs
+        out.setdefault("first_call_s", {})[text] = time.perf_counter() - t0
         for i in args.paths:
             t0 = time.perf_counter()
             r = tg.plan(robot, limits, P[i], 10, options=options, warm_start=warm_start)
@@ -78,7 +80,8 @@ def main(argv=None):
         runs = [r for r in out["runs"] if r["options"] == text]
         md.append(f"- `{text}`: inner iterations {sum(r['inner'] for r in runs)} in all "
                   f"(+{sum(r['warm_start_inner'] for r in runs)} in warm-start stages), "
-                  f"wall {sum(r['wall_s'] for r in runs):.0f} s, certified {sum(r['status'] == 'certified' for r in runs)}"
+                  f"wall {sum(r['wall_s'] for r in runs):.0f} s (first call, compile included, "
+                  f"{out['first_call_s'][text]:.1f} s), certified {sum(r['status'] == 'certified' for r in runs)}"
                   f"/{len(runs)}, converged {sum(r['converged'] for r in runs)}/{len(runs)}, "
                   f"max |T change| {max(abs(r['T'] / ref[r['path']]['T'] - 1) for r in runs) * 100:.4f}%"
                   + "".join(f", T vs IPOPT mean {100 * sum(g) / len(g):+.3f}% max {100 * max(g):+.3f}% ({len(g)} paths)"
