@@ -238,6 +238,7 @@ def _rnea_derivatives_serial(robot: Robot, q, qd, qdd):
         dVdq = _motion_cross(vp, S)
         dAdq = _motion_cross(ap, S) + _motion_cross(vp, dVdq)
         dAdv = _motion_cross(v, S) + dVdq
+        # dY: v x* Y - Y (v x), the inertia's rate of change, plus the matrix of dv -> dv x* h
         X = _motion_cross_matrix(v)
         hl, ha = _skew(-h[..., :3]), _skew(-h[..., 3:])
         dY = -jnp.swapaxes(X, -1, -2) @ Y - Y @ X + _blocks(jnp.zeros_like(hl), hl, hl, ha)
