@@ -42,14 +42,14 @@ def main(argv=None):
              if r["success"]} if args.waypoints == 10 else {}
     out = dict(command="python benchmarks/solver_options.py " + " ".join(sys.argv[1:] if argv is None else argv),
                date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-               commit=source_commit(), machine=machine(), runs=[])
+               commit=source_commit(), machine=machine(), runs=[], first_call_s={})
     for text in args.options:
         fields = json.loads(text)
         warm_start = fields.pop("warm_start", True)  # plan()'s warm_start: true or false
         options = ALMOptions(**fields)
         t0 = time.perf_counter()
         tg.plan(robot, limits, P[args.paths[0]], 10, options=options, warm_start=warm_start)  # compile, not in the runs
-        out.setdefault("first_call_s", {})[text] = time.perf_counter() - t0
+        out["first_call_s"][text] = time.perf_counter() - t0
         for i in args.paths:
             t0 = time.perf_counter()
             r = tg.plan(robot, limits, P[i], 10, options=options, warm_start=warm_start)

@@ -128,6 +128,11 @@ def _backward(xp, child, body, a, revolute):
     return (fp, _mv(xp, R, t) + _cross(xp, p, fp)), tau
 
 
+def _serial(robot: Robot) -> bool:
+    """Whether every joint's parent is the joint before it (a chain, no branches)."""
+    return robot.parents == tuple(range(-1, robot.n - 1))
+
+
 def _rnea(xp, robot: Robot, q, qd, qdd, gravity: bool):
     """Newton-Euler on arrays of module xp (jax.numpy or numpy) of one dtype, broadcast to (..., n).
 
@@ -141,7 +146,7 @@ def _rnea(xp, robot: Robot, q, qd, qdd, gravity: bool):
     g = xp.asarray(robot.gravity_vector, dt) if gravity else xp.zeros(3, dt)
     base = (zero, zero, zero, xp.broadcast_to(-g, batch + (3,)))  # at rest, accelerating upwards at -g
     params = _joint_parameters(xp, robot, dt)
-    if xp is jnp and robot.parents == tuple(range(-1, n - 1)):
+    if xp is jnp and _serial(robot):
         joints = tuple(jnp.moveaxis(x, -1, 0) for x in (q, qd, qdd))
         _, bodies = jax.lax.scan(lambda par, xs: _forward(jnp, par, xs[0], *xs[1]), base, (params, joints))
         _, tau = jax.lax.scan(lambda ch, xs: _backward(jnp, ch, xs[0], *xs[1]), (zero, zero),
@@ -172,7 +177,7 @@ def inverse_dynamics_derivatives(robot: Robot, q, qd, qdd):
     passes. Gravity included; units those of `inverse_dynamics` per unit of q, qd, qdd.
     """
     q, qd, qdd = _check(robot, q, qd, qdd)
-    if robot.parents == tuple(range(-1, robot.n - 1)):
+    if _serial(robot):
         return _rnea_derivatives_serial(robot, q, qd, qdd)
     tau, vjp = jax.vjp(lambda *x: _rnea(jnp, robot, *x, True), q, qd, qdd)
     rows = jax.lax.map(lambda k: jnp.stack(vjp(jnp.zeros_like(tau).at[..., k].set(1.0))), jnp.arange(robot.n))
