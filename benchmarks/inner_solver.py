@@ -53,7 +53,7 @@ def run(args):
                 t0 = time.perf_counter()
                 sol = jax.block_until_ready(solve(robot, limits, jnp.asarray(P[i:i + 1])))
                 wall = time.perf_counter() - t0
-            r = planner._path_result(robot, limits, grid, sol, 0, P[i])
+            r = planner._path_results(robot, limits, grid, sol, P[i:i + 1])[0]
             runs.append(dict(path=i, solve_s=wall, T=r.T, status=r.status, outer=int(sol.outer_iterations[0]),
                              inner=int(sol.inner_iterations[0]),
                              warm_start_iterations=np.asarray(sol.warm_start_iterations[0]).tolist()))

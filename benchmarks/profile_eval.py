@@ -176,8 +176,11 @@ def solves(args, robot, limits, P, packages) -> dict:
             sol = jax.device_get(jax.block_until_ready(compiled[label, W.shape[0]](robot, limits, Wj)))
             wall = time.perf_counter() - t0
         rows = []
-        for j in range(W.shape[0]):
-            r = planner._path_result(robot, limits, grid, sol, j, W[j])
+        if hasattr(planner, "_path_results"):
+            results = planner._path_results(robot, limits, grid, sol, np.asarray(W))
+        else:  # a baseline from before the paths of a batch were certified together
+            results = [planner._path_result(robot, limits, grid, sol, j, W[j]) for j in range(W.shape[0])]
+        for r in results:
             rows.append(dict(T=r.T, status=r.status, converged=r.converged, worst_ratio=r.certificate.worst_ratio,
                              outer=r.outer_iterations, inner=r.inner_iterations))
         return wall, rows

@@ -148,3 +148,25 @@ def test_bad_input(robot, limits, traj):
         certify(robot, limits, W, traj, substeps=15)
     with pytest.raises(ValueError, match="do not match"):
         certify(robot, limits, W[:, :3], traj)
+
+
+def test_certify_many_equals_certify_one_by_one(robot, limits, traj):
+    """Trajectories on the same intervals (certified together) and one with a payload (alone) get the
+    certificates that certify gives each: statuses, worst constraints and every ratio."""
+    import totgc_jax as tg
+    from totgc_jax.certify import certify_many
+
+    faster = traj.time_scaled(robot, 0.8)
+    other = bang_bang(robot, W[::-1], DURATIONS[::-1])
+    carrying = dataclasses.replace(traj, payload=(None, tg.Payload(3.0, com=(0.0, 0.0, 0.05)), None))
+    paths = [traj, faster, other, carrying]
+    Ws = np.stack([W, W, W[::-1], W])
+    many = certify_many(robot, limits, Ws, paths)
+    for cert, Wp, tr in zip(many, Ws, paths):
+        ref = certify(robot, limits, Wp, tr)
+        assert (cert.status, cert.worst, cert.worst_ratio) == (ref.status, ref.worst, ref.worst_ratio)
+        assert cert.ratios.keys() == ref.ratios.keys()
+        for key in ref.ratios:
+            np.testing.assert_array_equal(cert.ratios[key], ref.ratios[key])
+    assert [c.status for c in many][:2] == ["certified", "violates_limits"]
+    assert many[3].ratios["torque"].max() != many[0].ratios["torque"].max()

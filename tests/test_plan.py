@@ -125,6 +125,24 @@ def test_infeasible_rest_torque(robot, limits, paths):
     assert r.trajectory is None and np.isnan(r.T)
 
 
+def test_infeasibilities_of_a_batch_equal_those_path_by_path(robot, limits, paths):
+    """The batch's check (one inverse-dynamics call for every rest pose) names for every path what the
+    one-path check names: feasible paths, a waypoint outside the position limits, a non-finite waypoint,
+    an end pose that a payload on the last segment makes too heavy to hold."""
+    from totgc_jax.planner import infeasibilities, infeasibility
+    from totgc_jax.robot.payload import load
+
+    W = np.concatenate([paths, paths[:1], paths[:1], paths[1:]])
+    W[2, 1, 2] = 4.0  # the elbow's limit is pi
+    W[3, 1, 0] = np.nan
+    W[4, -1, 1] = 0.0  # shoulder horizontal at the end
+    heavy = load(robot, [None, tg.Payload(30.0, com=(0.0, 0.0, 0.1))], 2)
+    empty, carrying = ([infeasibility(r, limits, Wp) for Wp in W] for r in (robot, heavy))
+    assert infeasibilities(robot, limits, W) == empty and infeasibilities(heavy, limits, W) == carrying
+    assert empty[:2] == ["", ""] and empty[4] == "" and "waypoint 1" in empty[2] and "waypoint 1" in empty[3]
+    assert "cannot rest at the end pose (with its payload)" in carrying[4]
+
+
 def test_waypoint_outside_position_limits_is_infeasible(robot, limits, paths):
     W = paths[0].copy()
     W[1, 2] = 4.0  # elbow limit is pi

@@ -28,15 +28,29 @@ KNOT_TOLERANCE = 1e-9
 _RMS_KINDS = ("velocity", "torque")
 
 
-def _interval_samples(robot: Robot, trajectory: Trajectory, substeps: int) -> Samples:
-    """The motion at substeps+1 equally spaced points of every interval: arrays (M, substeps+1, n)."""
+def _interval_samples(robot: Robot, trajectories, substeps: int) -> list:
+    """The motion at substeps+1 equally spaced points of every interval of each trajectory (all on the
+    same intervals and payloads): Samples of arrays (M, substeps+1, n), the torques of all of them
+    from one inverse-dynamics call."""
     if substeps < 16 or substeps % 2:
         raise ValueError(f"substeps must be even and >= 16, got {substeps}")
     frac = np.arange(substeps + 1) / substeps
-    s = trajectory.dt[:, None, None] * frac[None, :, None]  # (M, S+1, 1) local time
-    k = np.arange(trajectory.M)[:, None]
-    q, qd, qdd = trajectory.local(k, s)
-    return Samples(trajectory.t[:-1, None] + s[..., 0], q, qd, qdd, trajectory.torques(robot, k, q, qd, qdd))
+    k = np.arange(trajectories[0].M)[:, None]
+    states = []
+    for trajectory in trajectories:
+        s = trajectory.dt[:, None, None] * frac[None, :, None]  # (M, S+1, 1) local time
+        states.append((trajectory.t[:-1, None] + s[..., 0], *trajectory.local(k, s)))
+    t, q, qd, qdd = (np.stack(x) for x in zip(*states))
+    tau = trajectories[0].torques(robot, np.broadcast_to(k, t.shape), q, qd, qdd)
+    return [Samples(t[b], q[b], qd[b], qdd[b], tau[b]) for b in range(len(trajectories))]
+
+
+def _rest_torques(robot: Robot, trajectories, W: np.ndarray) -> np.ndarray:
+    """Gravity torque (B, 2, n) at the start and end pose of paths W (B, N+1, n), holding the first and
+    the last segment's payload (all trajectories on the same intervals and payloads)."""
+    B, n, M = len(trajectories), trajectories[0].n, trajectories[0].M
+    zero = np.zeros((B, 2, n))
+    return trajectories[0].torques(robot, np.broadcast_to(np.array([0, M - 1]), (B, 2)), W[:, [0, -1]], zero, zero)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,15 +105,13 @@ class _Cumulative:
         return ends, np.sqrt(np.maximum(mean_square, 0.0))
 
 
-def _cumulative(robot: Robot, trajectory: Trajectory, samples: Samples, kind: str, W: np.ndarray) -> _Cumulative:
-    """Cumulative integral of velocity^2 or torque^2 (``kind``), resting at W[0] and W[-1]."""
-    W = np.asarray(W, dtype=np.float64)
+def _cumulative(trajectory: Trajectory, samples: Samples, kind: str, rest_torque: np.ndarray) -> _Cumulative:
+    """Cumulative integral of velocity^2 or torque^2 (``kind``); at rest before 0 and after T, where the
+    torque is ``rest_torque`` (2, n) (`_rest_torques`)."""
     if kind == "velocity":
         x, rest = samples.qd, np.zeros((2, trajectory.n))
     elif kind == "torque":
-        # gravity torque at the start and end pose, holding the first and the last segment's payload
-        zero = np.zeros((2, trajectory.n))
-        x, rest = samples.tau, trajectory.torques(robot, np.array([0, trajectory.M - 1]), W[[0, -1]], zero, zero)
+        x, rest = samples.tau, rest_torque
     else:
         raise ValueError(f"kind must be 'velocity' or 'torque', got {kind!r}")
     return _Cumulative.simpson(trajectory.t, x, rest[0], rest[1])
@@ -115,8 +127,10 @@ def window_rms_curve(
     in s, from 0 to T + w, and the RMS (k, n) over [end - w, end]; exact breakpoints
     of the certifier's piecewise-linear cumulative integral.
     """
-    samples = _interval_samples(robot, trajectory, substeps)
-    return _cumulative(robot, trajectory, samples, kind, W).window_rms(float(w))
+    W = np.asarray(W, dtype=np.float64)
+    samples = _interval_samples(robot, [trajectory], substeps)[0]
+    rest = _rest_torques(robot, [trajectory], W[None])[0] if kind == "torque" else None
+    return _cumulative(trajectory, samples, kind, rest).window_rms(float(w))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -193,14 +207,14 @@ def _peak_ratios(limits: Limits, trajectory: Trajectory, samples: Samples) -> di
     return {k: np.abs(x).reshape(-1, trajectory.n).max(axis=0) / np.asarray(bound) for k, (x, bound) in checks.items()}
 
 
-def _rms_ratios(robot: Robot, limits: Limits, trajectory: Trajectory, samples: Samples, W: np.ndarray) -> dict:
-    """Per-joint RMS / limit for every whole-trajectory and window RMS limit."""
+def _rms_ratios(limits: Limits, trajectory: Trajectory, samples: Samples, rest_torque) -> dict:
+    """Per-joint RMS / limit for every whole-trajectory and window RMS limit (rest_torque: `_cumulative`)."""
     ratios = {}
     for kind in _RMS_KINDS:
         rms_limits = getattr(limits, f"{kind}_rms")
         if not rms_limits:
             continue
-        F = _cumulative(robot, trajectory, samples, kind, W)
+        F = _cumulative(trajectory, samples, kind, rest_torque)
         for key, bound in rms_limits.items():
             if key == WHOLE:
                 ratios[f"{kind} rms whole"] = F.whole_rms() / np.asarray(bound)
@@ -247,19 +261,59 @@ def certify(robot: Robot, limits: Limits, W, trajectory: Trajectory, substeps: i
     Raises:
         ValueError: if the arrays do not fit together (joint counts, non-increasing knot times).
     """
-    W = np.asarray(W, dtype=np.float64)
     robot = _payload.base_robot(robot)
     if payload is not None:
         trajectory = dataclasses.replace(trajectory, payload=_payload.segment_payloads(payload or None, trajectory.N))
         for p in trajectory.payload:
             if p is not None:
                 p.validate(robot)
-    if W.ndim != 2 or W.shape[1] != trajectory.n or trajectory.n != robot.n:
-        raise ValueError(f"waypoints {W.shape}, trajectory ({trajectory.n} joints) and robot ({robot.n}) do not match")
-    if trajectory.M < 1 or not np.all(trajectory.dt > 0):
-        raise ValueError("trajectory knot times must be strictly increasing, with at least one interval")
-    samples = _interval_samples(robot, trajectory, substeps)
-    ratios = {**_peak_ratios(limits, trajectory, samples), **_rms_ratios(robot, limits, trajectory, samples, W)}
+    return certify_many(robot, limits, np.asarray(W, dtype=np.float64)[None], [trajectory], substeps)[0]
+
+
+def certify_many(robot: Robot, limits: Limits, W, trajectories, substeps: int = 16) -> list:
+    """Certify B trajectories, each against its own path: `certify` of every one, faster for a batch.
+
+    The inverse dynamics of all of them run in one call when they share their intervals and payloads
+    (as the paths of one `tg.plan` batch do); otherwise each is certified alone.
+
+    Args:
+        robot: the `Robot`.
+        limits: the `Limits` to check.
+        W: (B, N+1, n) waypoints, rad, one path per trajectory.
+        trajectories: B `Trajectory`, each checked with its own payload (``trajectory.payload``).
+        substeps: samples per interval minus one, even and >= 16.
+
+    Returns:
+        A list of B `Certificate`.
+
+    Raises:
+        ValueError: as `certify`, or if there are not as many paths as trajectories.
+    """
+    W = np.asarray(W, dtype=np.float64)
+    robot = _payload.base_robot(robot)
+    if len(W) != len(trajectories):
+        raise ValueError(f"{len(W)} paths for {len(trajectories)} trajectories")
+    if not trajectories:
+        return []
+    for Wb, trajectory in zip(W, trajectories):
+        if Wb.ndim != 2 or Wb.shape[1] != trajectory.n or trajectory.n != robot.n:
+            raise ValueError(f"waypoints {Wb.shape}, trajectory ({trajectory.n} joints) and robot ({robot.n}) do not match")
+        if trajectory.M < 1 or not np.all(trajectory.dt > 0):
+            raise ValueError("trajectory knot times must be strictly increasing, with at least one interval")
+    first = trajectories[0]
+    alike = all(tr.M == first.M and np.array_equal(tr.waypoint_index, first.waypoint_index)
+                and _payload.payloads_to_list(tr.payload) == _payload.payloads_to_list(first.payload)
+                for tr in trajectories)
+    if not alike:
+        return [certify_many(robot, limits, Wb[None], [tr], substeps)[0] for Wb, tr in zip(W, trajectories)]
+    samples = _interval_samples(robot, trajectories, substeps)
+    rest = _rest_torques(robot, trajectories, W) if limits.torque_rms else [None] * len(trajectories)
+    return [_certificate(robot, limits, Wb, tr, smp, r) for Wb, tr, smp, r in zip(W, trajectories, samples, rest)]
+
+
+def _certificate(robot: Robot, limits: Limits, W, trajectory: Trajectory, samples: Samples, rest_torque) -> Certificate:
+    """The certificate of one trajectory from its samples (`_interval_samples`) and rest torque."""
+    ratios = {**_peak_ratios(limits, trajectory, samples), **_rms_ratios(limits, trajectory, samples, rest_torque)}
     key, joint = max(((k, int(np.argmax(r))) for k, r in ratios.items()), key=lambda kj: ratios[kj[0]][kj[1]])
     worst_ratio = float(ratios[key][joint])
     worst = f"{key}, joint {robot.joint_names[joint]}"

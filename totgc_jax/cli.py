@@ -323,7 +323,7 @@ def cmd_plan(args) -> int:
 
 def cmd_batch(args) -> int:
     tg, robot, limits = _setup(args)
-    from .planner import PlanResult, infeasibility
+    from .planner import PlanResult, infeasibilities
 
     if args.ray is not None and args.processes:
         raise InputError("--ray and --processes: choose one")
@@ -332,7 +332,7 @@ def cmd_batch(args) -> int:
     payload, loaded = _load_payload(args.payload, robot, P.shape[1] - 1)
     out = _check_output(args.out, "output")
     plot = _check_output(args.plot, "plot") if args.plot else None
-    reasons = [infeasibility(loaded, limits, W) for W in P]
+    reasons = infeasibilities(loaded, limits, P)
     if all(reasons):
         raise InputError(f"{args.paths}: no path is feasible; path 0: {reasons[0]}")
     show = not args.quiet and sys.stderr.isatty()

@@ -21,11 +21,12 @@ import jax.numpy as jnp
 
 from . import diff as _diff
 from .cache import exported_call
-from .certify import Certificate, certify
-from .limits import Limits, LimitsError, check_positions, check_rest_feasible
+from .certify import Certificate, certify, certify_many
+from .limits import WHOLE, Limits, LimitsError, check_positions, check_rest_feasible
 from .problem import hessian, nlp
 from .problem.grid import Grid
 from .robot import payload as _payload
+from .robot.dynamics import inverse_dynamics64
 from .robot.model import Robot
 from .solver import alm
 from .trajectory import Trajectory
@@ -149,6 +150,27 @@ def infeasibility(robot, limits: Limits, W) -> str:
     return ""
 
 
+def infeasibilities(robot, limits: Limits, W) -> list:
+    """`infeasibility` of each path of W (B, N+1, n): the gravity torques at every start and end pose
+    from one inverse-dynamics call (per payload); a path that fails a check is checked again alone,
+    for its message."""
+    W = np.asarray(W, dtype=np.float64)
+    B, n = W.shape[0], W.shape[-1]
+    lower, upper = np.asarray(limits.position_lower), np.asarray(limits.position_upper)
+    ok = np.all(np.isfinite(W) & (W >= lower) & (W <= upper), axis=(1, 2))
+    Wf = np.where(np.isfinite(W), W, 0.0)
+    if isinstance(robot, _payload.LoadedRobot):
+        poses = [(_payload.segment_robot64(robot, 0), Wf[:, 0]), (_payload.segment_robot64(robot, robot.N - 1), Wf[:, -1])]
+    else:
+        poses = [(robot, Wf[:, [0, -1]].reshape(-1, n))]
+    bounds = [limits.torque_peak] + [a for k, a in limits.torque_rms.items() if k != WHOLE]
+    for dynamics, q in poses:
+        g = np.abs(inverse_dynamics64(dynamics, q, 0.0, 0.0)).reshape(B, -1, n)
+        for bound in bounds:
+            ok &= np.all(g <= np.asarray(bound, dtype=np.float64), axis=(1, 2))
+    return ["" if good else infeasibility(robot, limits, Wp) for good, Wp in zip(ok, W)]
+
+
 class Solution(NamedTuple):
     """Raw solver output for a batch (leading axis B on every field)."""
 
@@ -269,19 +291,23 @@ def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start:
     return jax.shard_map(solve, mesh=mesh, in_specs=(paths, paths), out_specs=paths, check_vma=False)(W, act)
 
 
-def _trajectory64(robot, limits, grid, x, W, d0) -> Trajectory:
-    """The executed trajectory of decision vector x, rebuilt in float64 NumPy (waypoints re-projected).
-    A diverged x gives non-finite values without NumPy's warnings: the certificate names them."""
+def _trajectories64(robot, limits, grid, sol: Solution, W) -> list:
+    """The executed trajectories of solutions sol (b paths) through W (b, N+1, n), rebuilt in float64
+    NumPy (waypoints re-projected), their torques by one inverse-dynamics call. A diverged x gives
+    non-finite values without NumPy's warnings: the certificate names them."""
     f64 = lambda a: np.asarray(a, np.float64)
+    layout = nlp.Layout(grid, robot.n)
+    intervals = np.asarray(grid.intervals, float)[grid.segment]
     with np.errstate(over="ignore", invalid="ignore"):
-        durations, _, u = nlp.decode(nlp.Layout(grid, robot.n), f64(x), f64(W), f64(d0), limits, np)
-        h = durations[grid.segment] / np.asarray(grid.intervals, float)[grid.segment]
-        return Trajectory.from_motion(robot, W[0], h, u, grid.waypoint_index)
+        decoded = [nlp.decode(layout, f64(x), f64(Wp), f64(d0), limits, np) for x, Wp, d0 in zip(sol.x, W, sol.d0)]
+        h = np.stack([durations[grid.segment] / intervals for durations, _, _ in decoded])
+        u = np.stack([u for _, _, u in decoded])
+        return Trajectory.from_motions(robot, np.asarray(W)[:, 0], h, u, grid.waypoint_index)
 
 
-def _certify_or_repair(robot, limits, W, traj: Trajectory):
-    """(trajectory, certificate, time_scale): the smallest slow-down <= MAX_SLOWDOWN that certifies."""
-    cert = certify(robot, limits, W, traj)
+def _certify_or_repair(robot, limits, W, traj: Trajectory, cert: Certificate):
+    """(trajectory, certificate, time_scale): ``traj`` with its certificate ``cert``, or the smallest
+    slow-down <= MAX_SLOWDOWN that certifies it."""
     if cert.certified or cert.status != "violates_limits":
         return traj, cert, 1.0
     slow = traj.time_scaled(robot, MAX_SLOWDOWN)
@@ -337,16 +363,19 @@ def _solve_padded(robot, limits, W, grid, options, warm_start, dtype, size: int)
     return jax.tree_util.tree_map(lambda a: a[:b], sol)
 
 
-def _path_result(robot, limits, grid, sol: Solution, j: int, W) -> PathResult:
-    """Rebuild path j of a solution in float64, certify it (repair if cheap) and name its status."""
-    traj = _trajectory64(robot, limits, grid, sol.x[j], W, sol.d0[j])
-    traj, cert, scale = _certify_or_repair(robot, limits, W, traj)
-    converged = bool(sol.converged[j])
-    status = CERTIFIED if cert.certified else (NOT_CONVERGED if not converged else cert.status)
-    reason = "" if cert.certified else f"{cert.worst} at {cert.worst_ratio:.4f} x its limit"
-    return PathResult(traj.T, status, traj, cert, reason, converged, scale,
-                      int(sol.outer_iterations[j]), int(sol.inner_iterations[j]),
-                      int(np.sum(sol.warm_start_iterations[j])))
+def _path_results(robot, limits, grid, sol: Solution, W) -> list:
+    """Rebuild the paths of a solution in float64, certify them (repair if cheap) and name their status."""
+    trajectories = _trajectories64(robot, limits, grid, sol, W)
+    results = []
+    for j, (traj, cert) in enumerate(zip(trajectories, certify_many(robot, limits, W, trajectories))):
+        traj, cert, scale = _certify_or_repair(robot, limits, W[j], traj, cert)
+        converged = bool(sol.converged[j])
+        status = CERTIFIED if cert.certified else (NOT_CONVERGED if not converged else cert.status)
+        reason = "" if cert.certified else f"{cert.worst} at {cert.worst_ratio:.4f} x its limit"
+        results.append(PathResult(traj.T, status, traj, cert, reason, converged, scale,
+                                  int(sol.outer_iterations[j]), int(sol.inner_iterations[j]),
+                                  int(np.sum(sol.warm_start_iterations[j]))))
+    return results
 
 
 class Progress:
@@ -412,13 +441,13 @@ def plan_chunks(
     with Progress(progress, B, "planning", "path") as bar:
         for first in range(0, B, step):
             Wc = _validate_waypoints(robot, np.asarray(W[first:first + step]))
-            reasons = [infeasibility(robot, limits, Wp) for Wp in Wc]
+            reasons = infeasibilities(robot, limits, Wc)
             results = [PathResult(np.nan, INFEASIBLE, None, None, reason=r) for r in reasons]
             todo = [i for i, r in enumerate(reasons) if not r]
             if todo:
                 sol = _solve_padded(robot, limits, Wc[todo], grid, options, warm_start, dtype, size)
-                for j, i in enumerate(todo):
-                    results[i] = _path_result(robot, limits, grid, sol, j, Wc[i])
+                for i, r in zip(todo, _path_results(robot, limits, grid, sol, Wc[todo])):
+                    results[i] = r
             bar.update(len(Wc))
             yield np.arange(first, first + len(Wc)), PlanResult(tuple(results))
 

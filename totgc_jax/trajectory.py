@@ -100,20 +100,29 @@ class Trajectory:
 
         robot: a `Robot` (with ``payload``: one per segment, see `tg.plan`) or a robot that
         already carries its payloads (``robot.payload.LoadedRobot``)."""
+        return cls.from_motions(robot, np.asarray(q0)[None], np.asarray(dt)[None], np.asarray(qdd)[None],
+                                waypoint_index, payload)[0]
+
+    @classmethod
+    def from_motions(cls, robot, q0, dt, qdd, waypoint_index, payload=None) -> list:
+        """`from_motion` of B motions on the same intervals and payloads: q0 (B, n), dt (B, M) s,
+        qdd (B, M, n) -> B trajectories, the torques of all of them from one inverse-dynamics call."""
         q0 = np.asarray(q0, dtype=np.float64)
         dt = np.asarray(dt, dtype=np.float64)
         qdd = np.asarray(qdd, dtype=np.float64)
-        zero = np.zeros((1, q0.shape[-1]))
-        step = dt[:, None]
-        qd = np.concatenate([zero, np.cumsum(qdd * step, axis=0)])
-        q = q0 + np.concatenate([zero, np.cumsum(qd[:-1] * step + 0.5 * qdd * step**2, axis=0)])
-        t = np.concatenate([[0.0], np.cumsum(dt)])
+        B, M, n = qdd.shape
+        zero = np.zeros((B, 1, n))
+        step = dt[..., None]
+        qd = np.concatenate([zero, np.cumsum(qdd * step, axis=1)], axis=1)
+        q = q0[:, None] + np.concatenate([zero, np.cumsum(qd[:, :-1] * step + 0.5 * qdd * step**2, axis=1)], axis=1)
+        t = np.concatenate([np.zeros((B, 1)), np.cumsum(dt, axis=1)], axis=1)
         loaded = _payload.load(robot, payload, len(waypoint_index) - 1)
         carried = loaded.payloads if isinstance(loaded, _payload.LoadedRobot) else ()
         base = _payload.base_robot(loaded)
-        segments = _payload.interval_segments(waypoint_index, len(dt))
-        tau = _payload.torques64(loaded, segments, q[:-1], qd[:-1], qdd)
-        return cls(t, q, qd, qdd, tau, waypoint_index, base.joint_names, carried)
+        segments = np.tile(_payload.interval_segments(waypoint_index, M), B)
+        flat = lambda a: a.reshape(B * M, n)
+        tau = _payload.torques64(loaded, segments, flat(q[:, :-1]), flat(qd[:, :-1]), flat(qdd)).reshape(B, M, n)
+        return [cls(t[b], q[b], qd[b], qdd[b], tau[b], waypoint_index, base.joint_names, carried) for b in range(B)]
 
     def dynamics(self, robot):
         """The robot that carries this trajectory's payloads (``robot`` itself without any)."""
