@@ -154,6 +154,7 @@ def infeasibilities(robot, limits: Limits, W) -> list:
     """`infeasibility` of each path of W (B, N+1, n): the gravity torques at every start and end pose
     from one inverse-dynamics call (per payload); a path that fails a check is checked again alone,
     for its message."""
+    limits.validate(_payload.base_robot(robot))
     W = np.asarray(W, dtype=np.float64)
     B, n = W.shape[0], W.shape[-1]
     lower, upper = np.asarray(limits.position_lower), np.asarray(limits.position_upper)

@@ -110,6 +110,8 @@ class Trajectory:
         q0 = np.asarray(q0, dtype=np.float64)
         dt = np.asarray(dt, dtype=np.float64)
         qdd = np.asarray(qdd, dtype=np.float64)
+        if qdd.ndim != 3 or dt.shape != qdd.shape[:2] or q0.shape != (qdd.shape[0], qdd.shape[2]):
+            raise ValueError(f"motions need q0 (B, n), dt (B, M) and qdd (B, M, n), got {q0.shape}, {dt.shape}, {qdd.shape}")
         B, M, n = qdd.shape
         zero = np.zeros((B, 1, n))
         step = dt[..., None]
