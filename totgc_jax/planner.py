@@ -22,11 +22,10 @@ import jax.numpy as jnp
 from . import diff as _diff
 from .cache import exported_call
 from .certify import Certificate, certify, certify_many
-from .limits import WHOLE, Limits, LimitsError, check_positions, check_rest_feasible
+from .limits import Limits, LimitsError, check_positions, check_rest_feasible
 from .problem import hessian, nlp
 from .problem.grid import Grid
 from .robot import payload as _payload
-from .robot.dynamics import inverse_dynamics64
 from .robot.model import Robot
 from .solver import alm
 from .trajectory import Trajectory
@@ -136,40 +135,34 @@ def infeasibility(robot, limits: Limits, W) -> str:
     peak and every torque RMS window, which the rest before 0 and after T fills), holding
     the payload of the first and of the last segment when ``robot`` carries payloads.
     """
-    base = _payload.base_robot(robot)
     try:
-        check_positions(limits, W, base)
-        if isinstance(robot, _payload.LoadedRobot):
-            for label, k, pose in (("start", 0, W[0]), ("end", robot.N - 1, W[-1])):
-                held = "with its payload" if robot.payloads[k] is not None else "empty"
-                check_rest_feasible(_payload.segment_robot64(robot, k), limits, pose, [f"the {label} pose ({held})"])
-        else:
-            check_rest_feasible(robot, limits, np.stack([W[0], W[-1]]), ["the start pose", "the end pose"])
+        _check_feasible(robot, limits, np.asarray(W, dtype=np.float64)[None])
     except LimitsError as e:
         return str(e)
     return ""
 
 
 def infeasibilities(robot, limits: Limits, W) -> list:
-    """`infeasibility` of each path of W (B, N+1, n): the gravity torques at every start and end pose
-    from one inverse-dynamics call (per payload); a path that fails a check is checked again alone,
-    for its message."""
-    limits.validate(_payload.base_robot(robot))
+    """`infeasibility` of each path of W (B, N+1, n): one check of the whole batch (one inverse-dynamics
+    call per payload), then path by path only if some path fails it, for its message."""
     W = np.asarray(W, dtype=np.float64)
-    B, n = W.shape[0], W.shape[-1]
-    lower, upper = np.asarray(limits.position_lower), np.asarray(limits.position_upper)
-    ok = np.all(np.isfinite(W) & (W >= lower) & (W <= upper), axis=(1, 2))
-    Wf = np.where(np.isfinite(W), W, 0.0)
+    try:
+        _check_feasible(robot, limits, W)
+    except LimitsError:
+        return [infeasibility(robot, limits, Wp) for Wp in W]
+    return [""] * len(W)
+
+
+def _check_feasible(robot, limits: Limits, W) -> None:
+    """Raise `LimitsError` unless every path of W (B, N+1, n) meets the conditions of `infeasibility`
+    (the message names the waypoint and pose as for one path when B = 1)."""
+    check_positions(limits, W[0] if len(W) == 1 else W, _payload.base_robot(robot))
     if isinstance(robot, _payload.LoadedRobot):
-        poses = [(_payload.segment_robot64(robot, 0), Wf[:, 0]), (_payload.segment_robot64(robot, robot.N - 1), Wf[:, -1])]
+        for label, k, poses in (("start", 0, W[:, 0]), ("end", robot.N - 1, W[:, -1])):
+            held = "with its payload" if robot.payloads[k] is not None else "empty"
+            check_rest_feasible(_payload.segment_robot64(robot, k), limits, poses, [f"the {label} pose ({held})"] * len(W))
     else:
-        poses = [(robot, Wf[:, [0, -1]].reshape(-1, n))]
-    bounds = [limits.torque_peak] + [a for k, a in limits.torque_rms.items() if k != WHOLE]
-    for dynamics, q in poses:
-        g = np.abs(inverse_dynamics64(dynamics, q, 0.0, 0.0)).reshape(B, -1, n)
-        for bound in bounds:
-            ok &= np.all(g <= np.asarray(bound, dtype=np.float64), axis=(1, 2))
-    return ["" if good else infeasibility(robot, limits, Wp) for good, Wp in zip(ok, W)]
+        check_rest_feasible(robot, limits, W[:, [0, -1]].reshape(-1, W.shape[-1]), ["the start pose", "the end pose"] * len(W))
 
 
 class Solution(NamedTuple):
