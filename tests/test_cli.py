@@ -1,9 +1,9 @@
 """The command line: exit statuses, one-line errors, nothing written on bad input; plan, check,
 batch, demo; export formats and figures.
 
-Every planning call here has the same problem shape (one path of 3 waypoints, 3 intervals per
-segment, whole + 2 s RMS limits), so the solver compiles once for the whole module (and the
-notebook test loads it from the persistent cache that ``main`` enables).
+Every planning call here has the same problem shape (one path of 3 waypoints, 4 intervals per
+segment, whole + 2 s RMS limits), so the solver compiles once for the whole module (the notebook,
+tests/test_plan.py and tests/test_payload.py load it from the persistent cache that ``main`` enables).
 """
 import json
 import subprocess
@@ -16,7 +16,7 @@ import totgc_jax as tg
 from totgc_jax import cli
 from totgc_jax.cli import main
 
-K = "3"  # intervals per segment, shared with the notebook
+K = "4"  # intervals per segment, shared with the notebook and tests/test_plan.py
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
@@ -325,7 +325,8 @@ def test_demo_with_a_payload(files, capsys):
                  "--payload", str(files / "nope.json")]) == 2
 
 
-PAYLOAD = '{"mass": 3.0, "com": [0.0, 0.0, 0.1], "segments": [2]}'
+# with an inertia, as tests/test_payload.py's box: the same compiled solver
+PAYLOAD = '{"mass": 3.0, "com": [0.0, 0.0, 0.1], "inertia": [[0.02, 0, 0], [0, 0.03, 0], [0, 0, 0.01]], "segments": [2]}'
 
 
 def test_plan_and_check_with_a_payload(files, capsys):

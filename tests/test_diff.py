@@ -241,7 +241,7 @@ def test_gradient_descent_on_via_point_lowers_T(arm, limits, paths):
         f = lambda v: jnp.sum(tg.plan(arm, limits, jnp.concatenate([W[:, :1], v, W[:, -1:]], axis=1), K).T)
         for _ in range(4):
             W_now = np.concatenate([W[:, :1], np.asarray(via), W[:, -1:]], axis=1)
-            cert = tg.plan(arm, limits, W_now, K)
+            cert = tg.plan(arm, limits, W_now, K, options=diff.GRADIENT_OPTIONS)  # the solver of the gradients
             assert cert.status == ["certified", "certified"]
             history.append(cert.T.sum())
             g = jax.grad(f)(via)

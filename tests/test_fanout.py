@@ -2,8 +2,8 @@
 local Ray cluster) write the npz of a local `totgc batch`; a Ray chunk whose worker dies is rerun,
 every path is present exactly once; a dead local worker gives its paths the status worker_error.
 
-Tiny problems (ur5, 3 waypoints, 2 intervals per segment, 3 paths, chunks of 2: the last chunk is
-padded): the local batch compiles the solver once and fills the persistent compilation cache, from
+Tiny problems (ur5, 3 waypoints, 4 intervals per segment, 3 paths, chunks of 2: the last chunk is
+padded; the shape of tests/test_plan.py's batch): the local batch compiles the solver once and fills the persistent compilation cache, from
 which every worker loads it.
 """
 import sys
@@ -16,7 +16,7 @@ import totgc_jax as tg
 from totgc_jax import distributed
 from totgc_jax.cli import main
 
-K = "2"
+K = "4"
 CHUNK = "2"
 
 

@@ -1,6 +1,6 @@
 """notebooks/quickstart.ipynb runs from top to bottom (executed here so that `python -m pytest` covers it).
 
-It plans the same problem shape as tests/test_cli.py (3 waypoints, 3 intervals per segment),
+It plans the problem shapes of tests/test_cli.py and tests/test_plan.py (3 waypoints, 4 intervals per segment),
 whose in-process `main` calls enabled JAX's persistent compilation cache: the notebook's
 kernel, enabling the same cache, loads that compiled solver instead of compiling it again.
 """

@@ -394,7 +394,7 @@ EXTREME = st.sampled_from([1e-300, 1e-12, 1e-6, 1e-3, 1e3, 1e6, 1e12, 1e300])
 def test_real_planner_on_extreme_numbers(inputs, scale, kind):
     """Valid inputs of extreme magnitude (limits scaled, RMS with their peaks; or waypoint steps scaled): a plan
     (exit 0 or 1, written) or one line and exit 2. `batch` of 2 paths in one chunk: the compiled shape of
-    tests/test_ray.py (3 waypoints, 2 intervals per segment, 2 paths, the default RMS keys)."""
+    tests/test_fanout.py (3 waypoints, 4 intervals per segment, 2 paths, the default RMS keys)."""
     with tempfile.TemporaryDirectory(dir=inputs) as tmp:
         d = json.loads(json.dumps(GOOD_LIMITS))
         P = np.stack([GOOD_W, GOOD_W[::-1]])
@@ -408,7 +408,7 @@ def test_real_planner_on_extreme_numbers(inputs, scale, kind):
         paths = write(inputs, f"{Path(tmp).name}.npy", npy_bytes(P))
         try:
             code, out, err = run(["batch", "--limits", str(lim), "--paths", str(paths), "--out", "out.npz",
-                                  "--intervals-per-segment", "2", "--chunk-size", "2"], tmp)
+                                  "--intervals-per-segment", "4", "--chunk-size", "2"], tmp)
         finally:
             lim.unlink()
             paths.unlink()
