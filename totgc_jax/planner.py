@@ -188,7 +188,7 @@ def _solve_alm(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALMOption
     f = lambda x: nlp.objective(layout, x, W, d0, limits)
     g = lambda x, temp: nlp.constraint_values(layout, x, W, d0, robot, limits, temp, rms_weight)
     d = lambda x, lam, rho, temp, width: hessian.merit_derivatives(layout, x, W, d0, robot, limits, temp, lam, rho,
-                                                                   hessian.COUPLED_ROWS, width, rms_weight)
+                                                                   hessian.coupled_rows(layout), width, rms_weight)
     return alm.solve(f, g, x0, opts, d, outer_iterations, multipliers0, newton_gtol)
 
 

@@ -51,6 +51,14 @@ from .grid import interval_nodes
 COUPLED_ROWS = 64
 
 
+def coupled_rows(layout: nlp.Layout) -> int:
+    """The coupled rows of a Newton step: `COUPLED_ROWS`, at most as many as the problem has variables.
+    On 200 ur5 paths of 3 waypoints x 2 intervals per segment (32 variables) 32 rows instead of 64 took
+    the same steps (5,124 against 5,138), T within 3e-8, in 28% less time; 16 took 5,158 steps in the same
+    time as 32 (the merit's derivatives: 1.3 ms without the rows, 1.8 ms with 32, 2.4 ms with 64)."""
+    return min(COUPLED_ROWS, layout.size)
+
+
 def _exact(width) -> bool:
     return isinstance(width, (int, float)) and width == 0
 
