@@ -1,17 +1,14 @@
-"""The inner steps of the augmented-Lagrangian solver side by side, on the same paths, in one process:
-L-BFGS (with its peak-only warm-start stages), the Newton step with the structured merit Hessian from
-rest, and the Newton step with its peak-only stage (``warm_start=True``, the default).
+"""The Newton step of the augmented-Lagrangian solver from rest and with its peak-only stage
+(``warm_start=True``, the default) side by side, on the same paths, in one process.
 
     python benchmarks/inner_solver.py --robot ur5 --limit-set B --waypoints 6 --intervals 10 --paths 3
-    python benchmarks/inner_solver.py --limit-set A --waypoints 3 --intervals 2 --paths 2000 --batch 500 \
-        --solvers newton_staged lbfgs
+    python benchmarks/inner_solver.py --limit-set A --waypoints 3 --intervals 2 --paths 2000 --batch 500
 
 Each call solves ``--batch`` paths (one compiled program per solver, compiled first); the solvers
 alternate call by call, their order reversed every other call, so that the machine's drift falls on
 all of them alike. Writes benchmarks/results/inner_solver_<robot>_<set>_<W>x<K>[_b<batch>].{md,json}:
-per call and solver the solve time (after the compile), T, status, outer iterations and inner
-iterations of the full problem (L-BFGS: function evaluations; Newton: Newton steps, each one
-Hessian), with those of the warm-start stages in brackets; with ``--batch`` > 1, their sums over the
+per call and solver the solve time (after the compile), T, status, outer iterations and Newton
+steps of the full problem, with those of the peak-only stage in brackets; with ``--batch`` > 1, their sums over the
 call's paths and the steps' median and maximum.
 """
 from __future__ import annotations
@@ -28,8 +25,7 @@ from planner_vs_ipopt import limit_set, machine, random_paths, versions, write_r
 
 import totgc_jax as tg  # noqa: E402
 
-SOLVERS = {"lbfgs": dict(inner="lbfgs", warm_start=True), "newton": dict(inner="newton", warm_start=False),
-           "newton_staged": dict(inner="newton", warm_start=True)}
+SOLVERS = {"newton": False, "newton_staged": True}  # name: warm_start
 
 
 def run(args):
@@ -50,11 +46,10 @@ def run(args):
                machine=machine(), runs={name: dict(calls=[]) for name in args.solvers})
     solve = {}
     for name in args.solvers:
-        spec = SOLVERS[name]
         with jax.enable_x64(True):
             t0 = time.perf_counter()
             solve[name] = planner._solve_batch.lower(robot, limits, jnp.asarray(P[:args.batch]), grid,
-                                                     ALMOptions(inner=spec["inner"]), spec["warm_start"]).compile()
+                                                     ALMOptions(), SOLVERS[name]).compile()
             out["runs"][name]["compile_s"] = time.perf_counter() - t0
     for c in range(args.paths // args.batch):
         Pc = P[c * args.batch:(c + 1) * args.batch]
@@ -64,11 +59,11 @@ def run(args):
                 sol = jax.block_until_ready(solve[name](robot, limits, jnp.asarray(Pc)))
                 wall = time.perf_counter() - t0
             rs = planner._path_results(robot, limits, grid, sol, Pc)
-            warm = np.asarray(sol.warm_start_iterations).sum(axis=0)
-            steps = np.asarray(sol.inner_iterations) + np.asarray(sol.warm_start_iterations).sum(axis=1)
+            warm = int(np.sum(sol.warm_start_iterations))
+            steps = np.asarray(sol.inner_iterations) + np.asarray(sol.warm_start_iterations)
             call = dict(call=c, solve_s=wall, T=float(np.sum([r.T for r in rs])), certified=sum(r.certified for r in rs),
                         status=rs[0].status, outer=int(np.sum(sol.outer_iterations)), inner=int(np.sum(sol.inner_iterations)),
-                        warm_start_iterations=warm.tolist(), steps_median=float(np.median(steps)), steps_max=int(steps.max()))
+                        warm_start_iterations=warm, steps_median=float(np.median(steps)), steps_max=int(steps.max()))
             out["runs"][name]["calls"].append(call)
             print(f"{name} call {c}: {wall:.2f} s T={call['T']:.6f} certified {call['certified']}/{len(Pc)} "
                   f"outer={call['outer']} inner={call['inner']}", flush=True)
@@ -80,8 +75,8 @@ def run(args):
           f"intervals, {args.paths} paths, {args.batch} per call", "",
           f"`{out['command']}` at commit {out['versions'].get('commit')}; load average before "
           f"{out['machine']['load_average']}, after {out['machine_after']['load_average']}. Solve time after the "
-          "compile; the solvers alternate call by call. Inner = L-BFGS evaluations or Newton steps of the full "
-          "problem (the warm-start stages' in brackets: coarse + full grid)" + ("." if one else
+          "compile; the solvers alternate call by call. Inner = Newton steps of the full problem (the "
+          "peak-only stage's in brackets)" + ("." if one else
           ", summed over the call's paths; steps = inner + warm start, per path."), "",
           "| path | solver | solve [s] | T [s] | status | outer | inner |" if one else
           "| call | solver | solve [s] | T summed [s] | certified | outer | inner | steps median / max |",
@@ -89,7 +84,7 @@ def run(args):
     for c in range(args.paths // args.batch):
         for name in args.solvers:
             r = out["runs"][name]["calls"][c]
-            warm = f" ({'+'.join(map(str, r['warm_start_iterations']))})" if SOLVERS[name]["warm_start"] else ""
+            warm = f" ({r['warm_start_iterations']})" if SOLVERS[name] else ""
             md.append(f"| {c} | {name} | {r['solve_s']:.2f} | {r['T']:.6f} | " +
                       (f"{r['status']} | {r['outer']} | {r['inner']}{warm} |" if one else
                        f"{r['certified']}/{args.batch} | {r['outer']} | {r['inner']}{warm} | "

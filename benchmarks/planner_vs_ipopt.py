@@ -186,7 +186,7 @@ def part_jax(args, robot, limits, P):
                           ratios={k: float(np.max(v)) for k, v in p.certificate.ratios.items()}
                           if p.certificate is not None else {}))
     return dict(compile_batch_s=compile_s[args.paths], compile_single_s=compile_s[1], batch_wall_s=batch_s,
-                first_call_s=warmup_s, inner_step=ALMOptions().inner,
+                first_call_s=warmup_s,
                 single=single, paths=paths, machine=machine())
 
 
@@ -257,7 +257,7 @@ def report(args):
           f"- machine: {jx['machine']['cores']} cores, {jx['machine']['cpu']}; load average after the JAX part "
           f"{', '.join(f'{x:.1f}' for x in jx['machine']['load_average'])}",
           f"- versions: {out['versions']}",
-          f"- inner step: ALMOptions(inner={jx.get('inner_step', 'lbfgs')!r}), warm_start=True",
+          f"- solver: ALMOptions(), {jx.get('inner_step', 'newton')} inner step, warm_start=True",
           f"- {args.paths} random paths, {args.waypoints} waypoints, {args.intervals} intervals per segment "
           f"(limit sets: see the script's docstring)", "",
           "| figure | value |", "|---|---|",

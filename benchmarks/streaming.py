@@ -5,8 +5,7 @@
 ur5, limit set A, 3-waypoint paths, 2 intervals per segment (small paths: the point is the
 memory and the single compile, not the solve). The paths are a memory-mapped .npy read chunk
 by chunk by ``tg.plan_chunks``; after every chunk the resident memory (VmRSS) is recorded and
-only T and the status are kept. Writes benchmarks/results/streaming.{md,json} (with `--inner lbfgs`:
-streaming_lbfgs.{md,json}).
+only T and the status are kept. Writes benchmarks/results/streaming.{md,json}.
 """
 from __future__ import annotations
 
@@ -41,11 +40,8 @@ def main(argv=None):
     ap.add_argument("--chunk-size", type=int, default=500)
     ap.add_argument("--waypoints", type=int, default=3)
     ap.add_argument("--intervals", type=int, default=2)
-    ap.add_argument("--inner", choices=("newton", "lbfgs"), default="newton",
-                    help="ALMOptions.inner; lbfgs writes streaming_lbfgs.{md,json}")
     args = ap.parse_args(argv)
     import totgc_jax as tg
-    from totgc_jax.solver.alm import ALMOptions
 
     robot = tg.load_robot("ur5")
     limits = limit_set(robot, "A")
@@ -55,8 +51,7 @@ def main(argv=None):
     T, status, trace = np.full(args.paths, np.nan), [], []
     load_at_start = os.getloadavg()
     start = time.perf_counter()
-    options = ALMOptions(inner=args.inner)
-    for idx, chunk in tg.plan_chunks(robot, limits, P, args.intervals, chunk_size=args.chunk_size, options=options):
+    for idx, chunk in tg.plan_chunks(robot, limits, P, args.intervals, chunk_size=args.chunk_size):
         T[idx] = chunk.T
         status.extend(chunk.status)
         trace.append(dict(done=int(idx[-1]) + 1, seconds=time.perf_counter() - start, rss_mb=rss_mb()))
@@ -70,15 +65,13 @@ def main(argv=None):
                rss_after_first_chunk_mb=float(rss[0]), rss_max_mb=float(rss.max()),
                rss_growth_after_second_chunk_mb=float(rss.max() - rss[min(1, len(rss) - 1)]))
     RESULTS.mkdir(exist_ok=True)
-    name = "streaming" if args.inner == "newton" else "streaming_lbfgs"
-    (RESULTS / f"{name}.json").write_text(json.dumps(out, indent=1))
+    (RESULTS / "streaming.json").write_text(json.dumps(out, indent=1))
     md = [f"# Streaming {args.paths} paths in chunks of {args.chunk_size}", "",
           f"- command: `{out['command']}`", f"- date: {out['date']}",
           f"- machine: {out['machine']['cores']} cores, {out['machine']['cpu']}; load average at the start "
           f"{', '.join(f'{x:.1f}' for x in load_at_start)}, at the end "
           f"{', '.join(f'{x:.1f}' for x in out['machine']['load_average'])}", f"- commit: {out['commit']}",
-          f"- ur5, limit set A, {args.waypoints} waypoints, {args.intervals} intervals per segment; paths memory-mapped; "
-          f"inner step {args.inner}", "",
+          f"- ur5, limit set A, {args.waypoints} waypoints, {args.intervals} intervals per segment; paths memory-mapped", "",
           "| figure | value |", "|---|---|",
           f"| certified | {out['certified']}/{args.paths} |",
           f"| statuses | {out['statuses']} |",
@@ -88,7 +81,7 @@ def main(argv=None):
           f"| RSS growth after the second chunk (MB) | {out['rss_growth_after_second_chunk_mb']:.0f} |", "",
           "| paths done | s | RSS (MB) |", "|---:|---:|---:|"]
     md += [f"| {t['done']} | {t['seconds']:.1f} | {t['rss_mb']:.0f} |" for t in trace]
-    (RESULTS / f"{name}.md").write_text("\n".join(md) + "\n")
+    (RESULTS / "streaming.md").write_text("\n".join(md) + "\n")
     print("\n".join(md[:12]))
 
 

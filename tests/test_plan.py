@@ -186,14 +186,10 @@ def test_optimal_time_matches_ipopt(batch, robot, limits, paths):
         assert abs(p.T - ref.T) <= 0.005 * ref.T, (p.T, ref.T)
 
 
-@pytest.mark.parametrize("inner, warm_start", [("newton", False), ("lbfgs", True)])
-def test_inner_steps_reach_the_same_time(batch, robot, limits, paths, inner, warm_start):
-    """The Newton step from rest, and L-BFGS with its warm-start stages, certify the optimum of the
-    default (the Newton step with its peak-only stage)."""
-    from totgc_jax.solver.alm import ALMOptions
-
-    r = tg.plan(robot, limits, paths[0], K, warm_start=warm_start, options=ALMOptions(inner=inner))
-    assert r.certified
+def test_solve_from_rest_reaches_the_same_time(batch, robot, limits, paths):
+    """Without the peak-only stage (warm_start=False) the solve certifies the optimum of the default."""
+    r = tg.plan(robot, limits, paths[0], K, warm_start=False)
+    assert r.certified and r.warm_start_iterations == 0 and batch[0].warm_start_iterations > 0
     assert abs(r.T - batch[0].T) <= 1e-3 * batch[0].T
 
 

@@ -2,9 +2,7 @@
 
 The solve of one path is an augmented-Lagrangian run with Newton inner steps; with RMS limits
 it is preceded by the peak-only problem on the same grid, whose solution and multipliers start
-the full problem (peak + RMS, eq. 15), in the same compiled program. (With the L-BFGS inner
-step: the peak-only problem on a grid of M_i / f intervals per segment, paper eq. 16, upsampled,
-then on the full grid, then the full problem.) Every path is then
+the full problem (peak + RMS, eq. 15), in the same compiled program. Every path is then
 rebuilt in float64 and certified (certify.py, independent of the solver's model).
 A path that misses the 0.1% tolerance is slowed down uniformly by the smallest
 factor (bisection, <= MAX_SLOWDOWN) that certifies it, reported in ``time_scale``.
@@ -50,8 +48,8 @@ class PathResult:
     converged: bool = False
     time_scale: float = 1.0  # > 1 when the path was slowed down to certify
     outer_iterations: int = 0
-    inner_iterations: int = 0  # Newton steps (L-BFGS: merit evaluations) of the full problem
-    warm_start_iterations: int = 0  # those of its warm-start stages
+    inner_iterations: int = 0  # Newton steps of the full problem
+    warm_start_iterations: int = 0  # those of its peak-only stage (0 without)
 
     @property
     def certified(self) -> bool:
@@ -176,7 +174,7 @@ class Solution(NamedTuple):
     violation: jax.Array  # (B,) max scaled constraint violation
     outer_iterations: jax.Array  # (B,) of the full problem
     inner_iterations: jax.Array  # (B,) inner iterations of the full problem
-    warm_start_iterations: jax.Array  # (B, 2) inner iterations of the coarse and full-grid peak-only stages (0: skipped)
+    warm_start_iterations: jax.Array  # (B,) Newton steps of the peak-only stage (0: skipped)
 
 
 def _solve_alm(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALMOptions, rms_weight=1.0,
@@ -189,32 +187,7 @@ def _solve_alm(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALMOption
     g = lambda x, temp: nlp.constraint_values(layout, x, W, d0, robot, limits, temp, rms_weight)
     d = lambda x, lam, rho, temp, width: hessian.merit_derivatives(layout, x, W, d0, robot, limits, temp, lam, rho,
                                                                    hessian.coupled_rows(layout), width, rms_weight)
-    return alm.solve(f, g, x0, opts, d, outer_iterations, multipliers0, newton_gtol)
-
-
-def _peak_only_start(robot, limits, W, d0, grid: Grid, opts: alm.ALMOptions):
-    """Start (decision vector of the full grid) for path W: the peak-only problem solved first on the coarse
-    grid (M_i / f intervals, paper eq. 16; skipped when f = 1) and upsampled, then, with RMS limits in
-    ``limits``, on the full grid. With the coarse stage alone (and 150 evaluations per outer
-    iteration), T on the first 20 set-B paths was 0.81% over IPOPT's on average, 3.9% at most; with both
-    stages and ALMOptions' defaults, 0.12% and 0.46% (benchmarks/results/planner_vs_ipopt_ur5_B*.md).
-    Returns (x, inner iterations (2,) of the two stages, 0 for a stage skipped).
-    """
-    peak = limits.peak_only()
-    full = nlp.Layout(grid, robot.n)
-    factor = grid.warm_start_factor()
-    x = jnp.zeros(full.size, W.dtype)
-    coarse_evaluations = full_evaluations = jnp.asarray(0)
-    if factor > 1:
-        coarse = nlp.Layout(grid.coarsen(factor), robot.n)
-        r = _solve_alm(robot, coarse, peak, W, d0, jnp.zeros(coarse.size, W.dtype), opts)
-        durations, V, u = nlp.decode(coarse, r.x, W, d0, peak)
-        x = nlp.encode(full, durations, V, jnp.repeat(u, factor, axis=0), d0, peak)
-        coarse_evaluations = r.inner_iterations
-    if nlp.has_rms(limits):
-        r = _solve_alm(robot, full, peak, W, d0, x, opts)
-        x, full_evaluations = r.x, r.inner_iterations
-    return x, jnp.stack([coarse_evaluations, full_evaluations])
+    return alm.solve(f, g, d, x0, opts, outer_iterations, multipliers0, newton_gtol)
 
 
 def _solve_in_stages(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALMOptions):
@@ -226,9 +199,8 @@ def _solve_in_stages(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALM
     paths, T within 0.0001% (two outer iterations in the stage; one _solve_batch call per path, paths
     0-5 of benchmarks/planner_vs_ipopt.py). On the first 20 set-B paths of
     10 waypoints it found T within 0.121% of IPOPT's where the Newton step from rest ended 2.7% and
-    4.0% above on two (benchmarks/results/newton_staged_ur5_B_20.md); one compiled solve instead of
-    the three of :func:`_peak_only_start`. Returns (the full problem's ALMResult, inner iterations
-    (2,): 0 and the peak-only stage's Newton steps)."""
+    4.0% above on two (benchmarks/results/newton_staged_ur5_B_20.md). Returns (the full problem's
+    ALMResult, the peak-only stage's Newton steps)."""
 
     def stage(start, args):
         (x, lam), (rms_weight, outer_iterations, gtol) = start, args
@@ -239,8 +211,7 @@ def _solve_in_stages(robot, layout: nlp.Layout, limits, W, d0, x0, opts: alm.ALM
               jnp.asarray([opts.warm_start_gtol, opts.newton_gtol], W.dtype))
     m = jax.eval_shape(lambda x: nlp.constraint_values(layout, x, W, d0, robot, limits, 1.0), x0).shape[0]
     _, rs = jax.lax.scan(stage, (x0, jnp.zeros(m, x0.dtype)), stages)
-    return jax.tree_util.tree_map(lambda a: a[1], rs), jnp.stack([jnp.zeros_like(rs.inner_iterations[0]),
-                                                                  rs.inner_iterations[0]])
+    return jax.tree_util.tree_map(lambda a: a[1], rs), rs.inner_iterations[0]
 
 
 @functools.partial(jax.jit, static_argnames=("grid", "opts", "warm_start", "mesh"))
@@ -253,20 +224,18 @@ def _solve_batch(robot, limits, W, grid: Grid, opts: alm.ALMOptions, warm_start:
 
     The paths are solved together (``vmap``) on an accelerator and one after the other
     (``lax.map``) on a CPU: together, every path steps until the slowest has converged and the
-    batch's arrays outgrow the CPU's caches (benchmarks/profile_eval.py). With ``mesh`` (one
+    batch's arrays outgrow the CPU's caches (benchmarks/results/archive/profile_eval.md). With ``mesh`` (one
     axis, "paths") every device solves its share of the paths (B a multiple of its size).
     """
 
     def one(Wp):
         d0 = nlp.initial_durations(Wp, limits)
         full = nlp.Layout(grid, robot.n)
-        x0, warm = jnp.zeros(full.size, Wp.dtype), jnp.zeros(2, int)
-        if warm_start and opts.inner == "newton" and nlp.has_rms(limits):
+        x0 = jnp.zeros(full.size, Wp.dtype)
+        if warm_start and nlp.has_rms(limits):
             r, warm = _solve_in_stages(robot, full, limits, Wp, d0, x0, opts)
         else:
-            if warm_start and opts.inner == "lbfgs":
-                x0, warm = _peak_only_start(robot, limits, Wp, d0, grid, opts)
-            r = _solve_alm(robot, full, limits, Wp, d0, x0, opts)
+            r, warm = _solve_alm(robot, full, limits, Wp, d0, x0, opts), jnp.asarray(0)
         return Solution(r.x, d0, r.multipliers, r.temperature, r.converged, r.violation,
                         r.outer_iterations, r.inner_iterations, warm)
 
@@ -368,7 +337,7 @@ def _path_results(robot, limits, grid, sol: Solution, W) -> list:
         reason = "" if cert.certified else f"{cert.worst} at {cert.worst_ratio:.4f} x its limit"
         results.append(PathResult(traj.T, status, traj, cert, reason, converged, scale,
                                   int(sol.outer_iterations[j]), int(sol.inner_iterations[j]),
-                                  int(np.sum(sol.warm_start_iterations[j]))))
+                                  int(sol.warm_start_iterations[j])))
     return results
 
 
@@ -463,10 +432,8 @@ def plan(
 
     W: (N+1, n) one path -> PathResult; (B, N+1, n) a batch -> PlanResult.
     warm_start: True starts the full problem, when it has RMS limits, from the solution of the
-    peak-only one on the same grid, by the same compiled solve (with
-    ``options=ALMOptions(inner="lbfgs")``: from the peak-only problem solved on a grid of M_i / f
-    intervals per segment, paper eq. 16, then on the full grid); False starts from rest-to-rest
-    durations, as the Newton step does without RMS limits.
+    peak-only one on the same grid, by the same compiled solve; False starts from rest-to-rest
+    durations, as the solve does without RMS limits.
     options: the solver's settings (:class:`~totgc_jax.solver.alm.ALMOptions`); default ``ALMOptions()``,
     and under a JAX transformation ``diff.GRADIENT_OPTIONS`` (tighter tolerances).
     dtype: float64 (default) or float32 for the solve; the result is always

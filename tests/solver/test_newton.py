@@ -19,7 +19,7 @@ def test_newton_minimises_a_nonconvex_function_from_an_indefinite_start():
         assert int(r.iterations) < 40
 
 
-@pytest.mark.parametrize("penalty_width", [0.0, None])
+@pytest.mark.parametrize("penalty_width", [0.0, alm.ALMOptions().penalty_width])
 def test_alm_with_newton_inner_solves_a_constrained_problem(penalty_width):
     """min x0 + x1 s.t. x0^2 + x1^2 <= 2, x0 >= -5 (inactive): optimum (-1, -1), multiplier 1/2;
     with the exact merit and with the smoothed one (the Newton step's default)."""
@@ -35,8 +35,8 @@ def test_alm_with_newton_inner_solves_a_constrained_problem(penalty_width):
             m = lambda z: merit(z, lam, rho, temp, width)
             return m(x), jax.grad(m)(x), jax.hessian(m)(x), cons(x, temp)
 
-        opts = alm.ALMOptions(inner="newton", temperature0=1e-3, penalty_width=penalty_width)
-        r = jax.jit(lambda x: alm.solve(obj, cons, x, opts, derivatives))(jnp.asarray([0.5, 0.0]))
+        opts = alm.ALMOptions(temperature0=1e-3, penalty_width=penalty_width)
+        r = jax.jit(lambda x: alm.solve(obj, cons, derivatives, x, opts))(jnp.asarray([0.5, 0.0]))
         assert bool(r.converged)
         np.testing.assert_allclose(r.x, [-1.0, -1.0], atol=1e-5)
         np.testing.assert_allclose(r.multipliers, [0.5, 0.0], atol=1e-4)

@@ -70,15 +70,6 @@ class Grid:
         """(N+1,) knot index of each waypoint."""
         return np.concatenate([[0], np.cumsum(self.intervals)])
 
-    def coarsen(self, factor: int) -> "Grid":
-        """Grid with M_i / factor intervals per segment (factor must divide every M_i)."""
-        return Grid(tuple(m // factor for m in self.intervals))
-
-    def warm_start_factor(self) -> int:
-        """Largest common divisor f of the M_i with M_i / f >= 2 and f <= 5 (1: no coarser grid)."""
-        g = int(np.gcd.reduce(np.array(self.intervals)))
-        return max([f for f in range(1, 6) if g % f == 0 and min(self.intervals) // f >= 2])
-
 
 def _projection_rows(m: int, dtype, xp=jnp):
     """Dimensionless rows a2 = m - k - 1/2 (m,) of a segment of m intervals, and the inverse Gram (2, 2)."""

@@ -1,23 +1,23 @@
 """Augmented-Lagrangian method for  min f(x)  s.t.  g(x) <= 0, knowing nothing of robots.
 
-Powell-Hestenes-Rockafellar form: the inner problem minimises
+Powell-Hestenes-Rockafellar form: the inner problem minimises, by damped Newton steps
+(solver/newton.py),
 
-    f(x) + 1/(2 rho) * sum( max(0, lam + rho g(x))^2 - lam^2 )
+    f(x) + 1/(2 rho) * sum( p(lam + rho g(x))^2 - lam^2 ),
 
-then ``lam <- max(0, lam + rho g)``; rho grows when the violation did not fall
-by ``rho_trigger``. With ``penalty_width`` > 0 (the Newton step's default) max(0, .) is replaced
-by a smooth version of it, in the merit and in the multiplier update, so that the merit is twice
-differentiable. ``g`` also receives a smoothing temperature, annealed per outer
-iteration, so that surrogate constraints sharpen as the solve converges.
+p = max(0, .) or, with ``penalty_width`` > 0 (the default), a smooth version of it, so that the
+merit is twice differentiable; then ``lam <- p(lam + rho g) p'(lam + rho g)`` (max(0, lam + rho g)
+for the exact p); rho grows when the violation did not fall by ``rho_trigger``. ``g`` also receives
+a smoothing temperature, annealed per outer iteration, so that surrogate constraints sharpen as
+the solve converges.
 """
 from __future__ import annotations
 
-from typing import Callable, NamedTuple, Optional
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from .inner import Memory, lbfgs_minimize
 from .newton import newton_minimize
 
 #: the Newton step's Hessian shift at the first outer iteration
@@ -43,20 +43,13 @@ class ALMOptions(NamedTuple):
     """Solver settings (hashable: they are static under jit)."""
 
     outer_iterations: int = 25
-    inner: str = "newton"  # "newton" (needs the merit's derivatives), or "lbfgs"
     newton_iterations: int = 30  # Newton steps per outer iteration
     # a Newton subproblem ends when max |gradient| <= newton_gtol: on 3 ur5 set-B paths of 6 waypoints 1e-4
     # instead of 1e-6 took 99/165/87 instead of 114/295/103 steps for T within 0.001%, 1e-3 gave T 0.07%
-    # longer on one of them (benchmarks/inner_solver.py with each value)
+    # longer on one of them (benchmarks/inner_solver.py at 561ae47, with each value)
     newton_gtol: float = 1e-4
-    inner_iterations: int = 150  # evaluations per outer iteration once the temperature is at its minimum
-    # evaluations per outer iteration while the temperature is above its minimum: on the 5 set-B paths
-    # farthest from IPOPT's T, 300 instead of 150 cut the mean gap from 1.6% to 1.0% for 63% more
-    # evaluations, while 450 at the minimum temperature instead did not (results/solver_ablation_B.md)
-    anneal_inner_iterations: int = 300
-    gtol: float = 1e-6  # an L-BFGS subproblem ends when |gradient| < gtol
-    # the first penalty. With the Newton step, 1 instead of 10 took 2,007 instead of 2,430 steps on the first 20 ur5
-    # set-B paths of 10 waypoints and 3,084 instead of 3,081 on set A (benchmarks/results/rho0_1_{A,B}.md), but 218
+    # the first penalty: 1 instead of 10 took 2,007 instead of 2,430 steps on the first 20 ur5 set-B paths of
+    # 10 waypoints and 3,084 instead of 3,081 on set A (benchmarks/results/rho0_1_{A,B}.md), but 218
     # instead of 173 on 3 set-A paths of 3 waypoints, and on tests/test_payload.py's path ended 0.43% above IPOPT's T
     rho0: float = 10.0
     rho_growth: float = 5.0
@@ -68,22 +61,16 @@ class ALMOptions(NamedTuple):
     # for T at most 0.0023% longer
     objective_rtol: float = 1e-5
     temperature0: float = 0.3
-    # temperature factor per outer iteration (None: 0.25 for the Newton step, 0.5 for L-BFGS). On 3 ur5
-    # set-B paths of 6 waypoints the Newton step with 0.25 (and penalty_width 0.1) took 63/113/51
-    # instead of 99/165/87 steps, T 0.004% shorter to 0.008% longer (benchmarks/inner_solver.py)
-    temperature_decay: Optional[float] = None
+    # temperature factor per outer iteration: on 3 ur5 set-B paths of 6 waypoints 0.25 instead of 0.5 (with
+    # penalty_width 0.1) took 63/113/51 instead of 99/165/87 Newton steps, T 0.004% shorter to 0.008% longer
+    # (benchmarks/inner_solver.py at 561ae47)
+    temperature_decay: float = 0.25
     temperature_min: float = 1e-3
-    # max(0, lam + rho g) in the merit smoothed over penalty_width x temperature in g (0: exact; None: 0.1
-    # for the Newton step, whose model needs a twice-differentiable merit, 0 for L-BFGS). On 6 ur5 paths
-    # 0.03 took 144 and 490 Newton steps where counting the rows within 1% of their bound as active took
-    # 343 and 754; with temperature_decay 0.25, 0.1 took 63/113/51 steps on 3 set-B paths where 0.03
-    # took 77/142/59 and 0.3 87/157/79 with T up to 0.05% longer
-    penalty_width: Optional[float] = None
-    keep_memory: bool = True  # carry the L-BFGS curvature pairs from one outer iteration to the next
-    # L-BFGS curvature pairs: on 6 set-B paths 20 instead of 10 took 10% fewer evaluations and gave
-    # T 0.02-3.4% shorter (benchmarks/results/solver_options.md); 40 gave 0.02-0.15% shorter T
-    # than 20 for 23% more evaluations on 3 paths (benchmarks/results/opt_probe1.md)
-    memory: int = 20
+    # max(0, lam + rho g) in the merit smoothed over penalty_width x temperature in g (0: exact, only once
+    # differentiable). On 6 ur5 paths 0.03 took 144 and 490 Newton steps where counting the rows within 1% of
+    # their bound as active took 343 and 754; with temperature_decay 0.25, 0.1 took 63/113/51 steps on 3
+    # set-B paths where 0.03 took 77/142/59 and 0.3 87/157/79 with T up to 0.05% longer
+    penalty_width: float = 0.1
     # outer iterations of the Newton step's peak-only stage (warm_start=True), which only gives the full problem
     # its start: on 6 ur5 paths per set of 10 waypoints, 2 instead of the whole anneal (6-9) took 939 / 915
     # instead of 1159 / 1184 Newton steps in all (sets B / A), T within 0.009% (3: 972 / 1010;
@@ -104,37 +91,32 @@ class ALMResult(NamedTuple):
     violation: jax.Array  # max(g) at x, 0 when feasible
     converged: jax.Array  # bool
     outer_iterations: jax.Array
-    inner_iterations: jax.Array  # total: Newton steps, or L-BFGS evaluations
+    inner_iterations: jax.Array  # Newton steps in all
     temperature: jax.Array  # smoothing temperature of the last outer iteration
 
 
-def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALMOptions(),
-          merit_derivatives: Callable = None, outer_iterations=None, multipliers0=None, newton_gtol=None) -> ALMResult:
+def solve(objective: Callable, constraints: Callable, merit_derivatives: Callable, x0, opts: ALMOptions = ALMOptions(),
+          outer_iterations=None, multipliers0=None, newton_gtol=None) -> ALMResult:
     """Solve min objective(x) s.t. constraints(x, temperature) <= 0 from x0 (flat vector).
 
     merit_derivatives(x, lam, rho, temperature, width) -> (value, gradient, Hessian) of the merit (the
-    module docstring, max(0, .) smoothed over ``width`` in g) and constraints(x, temperature), for
-    ``opts.inner == "newton"``.
+    module docstring, max(0, .) smoothed over ``width`` in g) and constraints(x, temperature): the Newton
+    step's model.
     outer_iterations: at most this many outer iterations (int, may be traced; default
     ``opts.outer_iterations``). multipliers0: the multipliers to start from (m,) (default 0). newton_gtol:
     the Newton subproblems' tolerance (may be traced; default ``opts.newton_gtol``).
     """
-    if opts.inner not in ("lbfgs", "newton"):
-        raise ValueError(f"ALMOptions.inner must be 'lbfgs' or 'newton', got {opts.inner!r}")
     dt = x0.dtype
-    newton = opts.inner == "newton"
-    smoothing = opts.penalty_width if opts.penalty_width is not None else (0.1 if newton else 0.0)
-    decay = opts.temperature_decay if opts.temperature_decay is not None else (0.25 if newton else 0.5)
+    smoothing = opts.penalty_width
     m = jax.eval_shape(constraints, x0, jnp.asarray(opts.temperature0, dt)).shape[0]
     max_outer = opts.outer_iterations if outer_iterations is None else outer_iterations
     newton_gtol = opts.newton_gtol if newton_gtol is None else newton_gtol
 
     def temperature(k):
-        return jnp.maximum(opts.temperature0 * decay ** k.astype(dt), opts.temperature_min).astype(dt)
+        return jnp.maximum(opts.temperature0 * opts.temperature_decay ** k.astype(dt), opts.temperature_min).astype(dt)
 
     def outer(carry):
-        # inner_state: what the inner step carries between outer iterations (L-BFGS curvature pairs, or the Newton shift)
-        x, lam, rho, viol_prev, f_prev, done, k, n_inner, _, inner_state = carry
+        x, lam, rho, viol_prev, f_prev, done, k, n_inner, _, shift = carry
         temp = temperature(k)
         width = smoothing * temp if smoothing else 0.0
         w_t = rho * width if smoothing else 0.0  # the same width in units of lam + rho g
@@ -145,15 +127,10 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
             return value, g
 
         at_min_temp = temp <= opts.temperature_min * 1.0001
-        budget = jnp.where(at_min_temp, opts.inner_iterations, opts.anneal_inner_iterations)
-        if opts.inner == "newton":
-            inner = newton_minimize(lagrangian, lambda z: merit_derivatives(z, lam, rho, temp, width), x,
-                                    jnp.where(done, 0, opts.newton_iterations), newton_gtol, inner_state)
-            x_new, g, its, inner_state = inner.x, inner.aux, inner.iterations, inner.shift
-        else:
-            inner = lbfgs_minimize(lagrangian, x, jnp.where(done, 1, budget), opts.gtol,
-                                   inner_state if opts.keep_memory else start)
-            x_new, g, its, inner_state = inner.x, inner.aux, inner.evaluations, inner.memory
+        # shift: the Hessian shift carried from one outer iteration to the next
+        inner = newton_minimize(lagrangian, lambda z: merit_derivatives(z, lam, rho, temp, width), x,
+                                jnp.where(done, 0, opts.newton_iterations), newton_gtol, shift)
+        x_new, g = inner.x, inner.aux
         viol = jnp.max(jnp.maximum(g, 0.0))
         comp = jnp.max(jnp.abs(jnp.maximum(g, -lam / rho)))
         lam_new = multiplier(lam + rho * g, w_t)
@@ -161,15 +138,15 @@ def solve(objective: Callable, constraints: Callable, x0, opts: ALMOptions = ALM
         rho_new = jnp.where(grow, jnp.minimum(rho * opts.rho_growth, opts.rho_max), rho)
         f = objective(x_new)
         now_done = at_min_temp & (viol <= opts.feasibility_tol) & (jnp.abs(f - f_prev) <= opts.objective_rtol * jnp.abs(f))
-        new = (x_new, lam_new, rho_new, comp, f, now_done, k + 1, n_inner + its, viol, inner_state)
+        new = (x_new, lam_new, rho_new, comp, f, now_done, k + 1, n_inner + inner.iterations, viol, inner.shift)
         # under vmap a finished member keeps its state while the others go on
         return jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), carry, new)
 
     def keep_going(carry):
         return ~carry[5] & (carry[6] < max_outer)
 
-    start = Memory.empty(x0.shape[0], dt, opts.memory) if opts.inner == "lbfgs" else jnp.asarray(NEWTON_SHIFT0, dt)
     init = (x0, jnp.zeros(m, dt) if multipliers0 is None else multipliers0, jnp.asarray(opts.rho0, dt), jnp.asarray(jnp.inf, dt),
-            objective(x0), jnp.asarray(False), jnp.asarray(0), jnp.asarray(0), jnp.asarray(jnp.inf, dt), start)
+            objective(x0), jnp.asarray(False), jnp.asarray(0), jnp.asarray(0), jnp.asarray(jnp.inf, dt),
+            jnp.asarray(NEWTON_SHIFT0, dt))
     x, lam, rho, _, f, done, k, n_inner, viol, _ = jax.lax.while_loop(keep_going, outer, init)
     return ALMResult(x, lam, f, viol, done, k, n_inner, temperature(jnp.maximum(k - 1, 0)))
