@@ -52,13 +52,8 @@ COUPLED_ROWS = 64
 
 
 def coupled_rows(layout: nlp.Layout) -> int:
-    """The coupled rows of a Newton step: one per four variables of the problem, at most `COUPLED_ROWS`.
-    Trees alternated in separate processes, ur5: 200 set-A paths of 3 waypoints x 2 intervals per segment
-    (32 variables) in one call, 30-31 ms per path with 8 rows, 36-39 with 32, 46-70 with 64, for the same
-    steps (5,103 / 5,124 / 5,138); 6 paths of 3 x 10 (128 variables) one per call, 32 rows instead of 64:
-    16% faster on set A (298 against 302 steps, the same T) and 4% on set B (376 against 382 steps, T summed
-    0.0013% longer). At 10 waypoints (597 variables) 32 rows took 17% more steps than 64 (docs/solver.md).
-    The merit's derivatives of a 3 x 2 path take 1.3 ms without the rows and 2.4 ms with 64."""
+    """The coupled rows whose Gauss-Newton term a Newton step takes: one per four variables of the
+    problem, at most `COUPLED_ROWS` (the measurements behind it: docs/solver.md, the Hessian model)."""
     return min(COUPLED_ROWS, max(1, layout.size // 4))
 
 
