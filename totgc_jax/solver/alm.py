@@ -107,7 +107,6 @@ def solve(objective: Callable, constraints: Callable, merit_derivatives: Callabl
     the Newton subproblems' tolerance (may be traced; default ``opts.newton_gtol``).
     """
     dt = x0.dtype
-    smoothing = opts.penalty_width
     m = jax.eval_shape(constraints, x0, jnp.asarray(opts.temperature0, dt)).shape[0]
     max_outer = opts.outer_iterations if outer_iterations is None else outer_iterations
     newton_gtol = opts.newton_gtol if newton_gtol is None else newton_gtol
@@ -118,8 +117,9 @@ def solve(objective: Callable, constraints: Callable, merit_derivatives: Callabl
     def outer(carry):
         x, lam, rho, viol_prev, f_prev, done, k, n_inner, _, shift = carry
         temp = temperature(k)
-        width = smoothing * temp if smoothing else 0.0
-        w_t = rho * width if smoothing else 0.0  # the same width in units of lam + rho g
+        # the Python 0 keeps max(0, .) exact (positive_part)
+        width = opts.penalty_width * temp if opts.penalty_width else 0.0
+        w_t = rho * width if opts.penalty_width else 0.0  # the same width in units of lam + rho g
 
         def lagrangian(z):
             g = constraints(z, temp)
