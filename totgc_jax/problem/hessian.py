@@ -195,10 +195,18 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
         row = lambda qd2, tau2, dur, r: rms_weight * C.rms_row(limits, jnp.repeat(dur / m, m), qd2, tau2, rest[0],
                                                                rest[1], temperature, r)
         d_qd2, d_tau2, d_dur = jax.vmap(jax.grad(row, argnums=(0, 1, 2)), (None, None, None, 0))(qd2, tau2, dur, rows)
-        on = jnp.sqrt(a_rms[rows])
-        a = jnp.einsum("kmjn,mjnb->kmjb", 2.0 * tau * d_tau2 * on[:, None, None, None], J_tau)  # (k, M, 9, 3n)
-        a = a.at[..., n:2 * n].add(2.0 * P[..., n:2 * n] * d_qd2 * on[:, None, None, None])
-        G_seg = jax.vmap(to_segments)(a.reshape(k, N, m, 9, 3 * n), d_dur * on[:, None])
+        on = jnp.sqrt(a_rms[rows])[:, None, None, None]
+        # the rows' gradients in the node signals (torques, then velocities), (k, N, m, 9, 2n), chained
+        # through the signals' Jacobians in the interval start states and lengths (once for all rows)
+        c_sig = jnp.concatenate([2.0 * tau * d_tau2 * on, 2.0 * P[..., n:2 * n] * d_qd2 * on], axis=-1)
+        c_sig = c_sig.reshape(k, N, m, 9, 2 * n)
+        J_tau_seg = J_tau.reshape(N, m, 9, n, 3 * n)
+        sig_S = jnp.concatenate([jnp.einsum("imjna,ijab->imjnb", J_tau_seg, T),
+                                 jnp.broadcast_to(T[:, None, :, n:2 * n], (N, m, 9, n, 3 * n))], axis=3)
+        sig_h = jnp.concatenate([jnp.einsum("imjna,imja->imjn", J_tau_seg, p), p[..., n:2 * n]], axis=-1)
+        cS = jnp.einsum("kimjs,imjsb->kimb", c_sig, sig_S)
+        ch = jnp.einsum("kimjs,imjs->ki", c_sig, sig_h)
+        G_seg = jnp.einsum("imas,kima->kis", JS, cS) + (d_dur * on[:, :, 0, 0] + ch / m)[..., None] * Jdur
         G = jnp.zeros((k, size + 1), dt).at[:, idx].add(G_seg)
         return H + G.T @ G
 
