@@ -209,12 +209,6 @@ def _force_cross(v, f):
                             jnp.cross(v[..., 3:], f[..., 3:]) + jnp.cross(v[..., :3], f[..., :3])], -1)
 
 
-def _motion_cross_matrix(v):
-    """(..., 6, 6) matrix of m -> v x m."""
-    w = _skew(v[..., 3:])
-    return _blocks(w, _skew(v[..., :3]), jnp.zeros_like(w), w)
-
-
 def _rnea_derivatives_serial(robot: Robot, q, qd, qdd):
     """`inverse_dynamics_derivatives` of a serial chain: a forward scan for every joint's motion
     subspace S, velocity, acceleration (gravity as the base's), world inertia Y, body force, and the
@@ -243,10 +237,13 @@ def _rnea_derivatives_serial(robot: Robot, q, qd, qdd):
         dVdq = _motion_cross(vp, S)
         dAdq = _motion_cross(ap, S) + _motion_cross(vp, dVdq)
         dAdv = _motion_cross(v, S) + dVdq
-        # dY: v x* Y - Y (v x), the inertia's rate of change, plus the matrix of dv -> dv x* h
-        X = _motion_cross_matrix(v)
+        # dY: v x* Y - Y (v x), the inertia's rate of change, plus the matrix of dv -> dv x* h. Y is
+        # symmetric, so v x* Y = -(Y (v x))^T, and the rows of Y (v x) are cross products with the parts
+        # of v (a^T skew(b) = (a x b)^T): no 6 x 6 products
+        w, vl = v[..., None, 3:], v[..., None, :3]
+        YX = jnp.concatenate([jnp.cross(Y[..., :3], w), jnp.cross(Y[..., :3], vl) + jnp.cross(Y[..., 3:], w)], -1)
         hl, ha = _skew(-h[..., :3]), _skew(-h[..., 3:])
-        dY = -jnp.swapaxes(X, -1, -2) @ Y - Y @ X + _blocks(jnp.zeros_like(hl), hl, hl, ha)
+        dY = -jnp.swapaxes(YX, -1, -2) - YX + _blocks(jnp.zeros_like(hl), hl, hl, ha)
         return (R, p, v, acc), (S, Y, dY, f, dVdq, dAdq, dAdv)
 
     joints = tuple(jnp.moveaxis(x, -1, 0) for x in (q, qd, qdd))
