@@ -15,8 +15,10 @@ model built from the problem's structure instead of dense AD:
   9 nodes of its interval before it meets J_i.
 - *The peak rows are node-local.* Every peak row reads one node (torque, position at every node;
   velocity, acceleration and parabola vertex at an interval's first node), so their part of the
-  Hessian in P is block diagonal: 3n x 3n per node, from 3n Hessian-vector products whose tangent
-  seeds the same component at every node at once (compressed AD). The RMS rows' multiplier-weighted
+  Hessian in P is block diagonal: 3n x 3n per node, from Hessian-vector products whose tangent
+  seeds the same components at every node at once (compressed AD): a row reads one joint, so 3
+  products each seed one quantity (position, velocity, acceleration) of every joint (3n with a
+  tool-speed limit, whose rows read every joint). The RMS rows' multiplier-weighted
   curvature is node-local too: they are linear in x^2 at the nodes (x the velocity or torque), with
   weights c = d(mu . g_rms)/d(x^2), one reverse pass (each node weighted by the multipliers of the
   windows that cover it).
@@ -38,6 +40,7 @@ in the interval lengths.
 """
 from __future__ import annotations
 
+import numpy as np
 import jax
 import jax.numpy as jnp
 
@@ -141,11 +144,17 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
 
     grad_P = jax.grad(local, argnums=0)
 
-    def seeded(k):  # Hessian-vector product in P with component k seeded at every node
-        e = jnp.zeros_like(P).at[..., k].set(1.0)
-        return jax.jvp(lambda P: grad_P(P, tau), (P,), (e,))[1]
+    def seeded(e):  # Hessian-vector product in P with the tangent e (3n,) at every node
+        return jax.jvp(lambda P: grad_P(P, tau), (P,), (jnp.broadcast_to(e, P.shape),))[1]
 
-    Hcols = jax.lax.map(seeded, jnp.arange(3 * n))  # (3n, M, 9, 3n)
+    if limits.tool_speed is None:
+        # a peak row reads one joint (its position, velocity, acceleration, or the vertex's three), so one
+        # product seeding a quantity of every joint at once gives those columns: 3 products, not 3n
+        quantity, joint = np.divmod(np.arange(3 * n), n)
+        Hcols = jax.lax.map(seeded, jnp.asarray(np.arange(3)[:, None] == quantity, dt))[quantity]
+        Hcols = Hcols * jnp.asarray(joint[:, None] == joint, dt)[:, None, None, :]  # (3n, M, 9, 3n)
+    else:  # the tool speed reads every joint
+        Hcols = jax.lax.map(seeded, jnp.eye(3 * n, dtype=dt))  # (3n, M, 9, 3n)
     cP = cP + jnp.einsum("mjnb,mjn->mjb", J_tau, c_torque)
     # every row reads P or a torque, and a torque row one torque: the curvature in the torques is
     # diagonal, one Hessian-vector product with a tangent of ones
