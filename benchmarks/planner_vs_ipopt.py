@@ -257,7 +257,7 @@ def report(args):
           f"- machine: {jx['machine']['cores']} cores, {jx['machine']['cpu']}; load average after the JAX part "
           f"{', '.join(f'{x:.1f}' for x in jx['machine']['load_average'])}",
           f"- versions: {out['versions']}",
-          f"- solver: ALMOptions(), {jx.get('inner_step', 'newton')} inner step, warm_start=True",
+          "- solver: ALMOptions(), warm_start=True",
           f"- {args.paths} random paths, {args.waypoints} waypoints, {args.intervals} intervals per segment "
           f"(limit sets: see the script's docstring)", "",
           "| figure | value |", "|---|---|",

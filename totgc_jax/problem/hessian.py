@@ -174,9 +174,12 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
     H_seg = (jnp.einsum("imas,imab,imbt->ist", JS, B_S, JS) + JSb[:, :, None] * dh[:, None, :]
              + dh[:, :, None] * JSb[:, None, :] + b_h[:, None, None] * dh[:, :, None] * dh[:, None, :])
 
+    def from_starts(cS, ch, cdur):  # cotangents (N, m, 3n) of S, (N,) of h and of the durations -> (N, size_i)
+        return jnp.einsum("imas,ima->is", JS, cS) + (cdur + ch / m)[:, None] * Jdur
+
     def to_segments(cP, cdur):  # cotangents (N, m, 9, 3n) of P and (N,) of the durations -> (N, size_i)
         cS, ch = jnp.einsum("ijab,imja->imb", T, cP), jnp.einsum("imja,imja->i", p, cP)  # expand's reverse pass
-        return jnp.einsum("imas,ima->is", JS, cS) + (cdur + ch / m)[:, None] * Jdur
+        return from_starts(cS, ch, cdur)
 
     # curvature of the state map, weighted by the merit's gradient in P and in the durations. For a
     # fixed duration the node states are linear in the segment's other variables (grid.segment_starts),
@@ -204,10 +207,11 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
         row = lambda qd2, tau2, dur, r: rms_weight * C.rms_row(limits, jnp.repeat(dur / m, m), qd2, tau2, rest[0],
                                                                rest[1], temperature, r)
         d_qd2, d_tau2, d_dur = jax.vmap(jax.grad(row, argnums=(0, 1, 2)), (None, None, None, 0))(qd2, tau2, dur, rows)
-        on = jnp.sqrt(a_rms[rows])[:, None, None, None]
+        on = jnp.sqrt(a_rms[rows])
+        w = on[:, None, None, None]
         # the rows' gradients in the node signals (torques, then velocities), (k, N, m, 9, 2n), chained
         # through the signals' Jacobians in the interval start states and lengths (once for all rows)
-        c_sig = jnp.concatenate([2.0 * tau * d_tau2 * on, 2.0 * P[..., n:2 * n] * d_qd2 * on], axis=-1)
+        c_sig = jnp.concatenate([2.0 * tau * d_tau2 * w, 2.0 * P[..., n:2 * n] * d_qd2 * w], axis=-1)
         c_sig = c_sig.reshape(k, N, m, 9, 2 * n)
         J_tau_seg = J_tau.reshape(N, m, 9, n, 3 * n)
         sig_S = jnp.concatenate([jnp.einsum("imjna,ijab->imjnb", J_tau_seg, T),
@@ -215,7 +219,7 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
         sig_h = jnp.concatenate([jnp.einsum("imjna,imja->imjn", J_tau_seg, p), p[..., n:2 * n]], axis=-1)
         cS = jnp.einsum("kimjs,imjsb->kimb", c_sig, sig_S)
         ch = jnp.einsum("kimjs,imjs->ki", c_sig, sig_h)
-        G_seg = jnp.einsum("imas,kima->kis", JS, cS) + (d_dur * on[:, :, 0, 0] + ch / m)[..., None] * Jdur
+        G_seg = jax.vmap(from_starts)(cS, ch, d_dur * on[:, None])
         G = jnp.zeros((k, size + 1), dt).at[:, idx].add(G_seg)
         return H + G.T @ G
 
