@@ -184,6 +184,8 @@ def test_optimal_time_gradient_in_payload_mass():
     with jax.enable_x64(True):
         T = lambda m: diff.optimal_time(arm, limits, jnp.asarray(Wa), 2, payload=[tg.Payload(m, com), None])
         m0, eps = 2.0, 2e-3
-        g = float(jax.grad(T)(jnp.asarray(m0)))
-        fd = (float(T(m0 + eps)) - float(T(m0 - eps))) / (2 * eps)
+        # the re-solves under value_and_grad too: they run the programs the gradient compiled
+        T_and_grad = jax.value_and_grad(T)
+        g = float(T_and_grad(jnp.asarray(m0))[1])
+        fd = (float(T_and_grad(jnp.asarray(m0 + eps))[0]) - float(T_and_grad(jnp.asarray(m0 - eps))[0])) / (2 * eps)
     assert fd > 0 and abs(g - fd) <= 0.02 * abs(fd), (g, fd)

@@ -219,7 +219,8 @@ def test_sharded_over_devices_equals_one_device(paths, batch):
     import subprocess
     import sys
 
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    env = dict(os.environ, JAX_PLATFORMS="cpu",
+               XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=4".strip())
     out = subprocess.run([sys.executable, "-c", SHARDED.format(K=K), json.dumps(paths.tolist())],
                          capture_output=True, text=True, env=env, check=True)
     res = json.loads(out.stdout.strip().splitlines()[-1])
