@@ -139,7 +139,13 @@ def test_rms_row_equals_the_row_of_rms_constraints(robot):
         qd2, tau2 = jnp.asarray(rng.uniform(0, 4, (M, 9, n))), jnp.asarray(rng.uniform(0, 1e3, (M, 9, n)))
         r0, r1 = jnp.asarray(rng.uniform(0, 10, n)), jnp.asarray(rng.uniform(0, 10, n))
         g = C.rms_constraints(limits, h, qd2, tau2, r0, r1, 0.05)
-        rows = jax.jit(jax.vmap(lambda r: C.rms_row(limits, h, qd2, tau2, r0, r1, 0.05, r)))(jnp.arange(g.shape[0]))
+
+        def row(r):
+            torque, j = C.rms_row_signal(limits, M, r)
+            x2 = jnp.where(torque, tau2[..., j], qd2[..., j])
+            return C.rms_row(limits, h, x2, jnp.where(torque, r0[j], 0.0), jnp.where(torque, r1[j], 0.0), 0.05, r)
+
+        rows = jax.jit(jax.vmap(row))(jnp.arange(g.shape[0]))
         np.testing.assert_allclose(rows, g, atol=1e-12)
 
 

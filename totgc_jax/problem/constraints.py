@@ -153,29 +153,38 @@ def _rms_blocks(limits, M: int, n: int):
     return blocks
 
 
-def rms_row(limits, h, qd2_nodes, tau2_nodes, tau_rest_start, tau_rest_end, temperature, r):
-    """Row r of :func:`rms_constraints` (same arguments), computed from the cells of its own joint:
-    its gradient costs a pass over the cells, not over every window. The row's block is looked up
-    in a table, not branched on, so that a batch of rows (vmap) computes one window each."""
-    dt = h.dtype
-    M, n = h.shape[0], qd2_nodes.shape[-1]
+def _row_block(limits, M: int, n: int, r):
+    """(block b, row within it, whole-motion?, joint, torque?) of row r of :func:`rms_constraints`, by table
+    lookups, not branches, so that a batch of rows (vmap) looks up each its own."""
     blocks = _rms_blocks(limits, M, n)
     b = sum((r >= blk[3]).astype(int) for blk in blocks[1:]) if len(blocks) > 1 else 0
-    table = lambda values, dtype=dt: jnp.asarray(values, dtype)[b]
-    local = r - table([blk[3] for blk in blocks], int)
-    whole = table([blk[1] == "whole" for blk in blocks], bool)
-    j = jnp.where(whole, local, local % n)
-    torque = table([blk[0] == 1 for blk in blocks], bool)
-    pick = lambda a: jnp.take(a, j[None], axis=-1)
-    f = cells(jnp.where(torque, pick(tau2_nodes), pick(qd2_nodes)))  # (2M, 5, 1)
+    local = r - jnp.asarray([blk[3] for blk in blocks])[b]
+    whole = jnp.asarray([blk[1] == "whole" for blk in blocks])[b]
+    torque = jnp.asarray([blk[0] == 1 for blk in blocks])[b]
+    return b, local, whole, jnp.where(whole, local, local % n), torque
+
+
+def rms_row_signal(limits, M: int, r):
+    """(torque?, joint) of the signal that row r of :func:`rms_constraints` reads (M intervals)."""
+    _, _, _, j, torque = _row_block(limits, M, limits.n, r)
+    return torque, j
+
+
+def rms_row(limits, h, x2_nodes, rest_start, rest_end, temperature, r):
+    """Row r of :func:`rms_constraints`, from the one signal it reads (:func:`rms_row_signal`): x2_nodes
+    (M, 9) its square at the nodes, rest_start / rest_end its value at rest before 0 and after T (0 for
+    a velocity). Its gradient costs a pass over the cells of that signal, not over every window."""
+    dt, M, n = h.dtype, h.shape[0], limits.n
+    blocks = _rms_blocks(limits, M, n)
+    b, local, whole, j, _ = _row_block(limits, M, n, r)
+    f = cells(x2_nodes[..., None])  # (2M, 5, 1)
     lim = jnp.take(jnp.stack([jnp.broadcast_to(jnp.asarray(blk[2], dt), (n,)) for blk in blocks]), b * n + j)
     ms = jnp.sum(cell_integrals(h, f)) / jnp.sum(h)
     windows = [float(blk[1]) for blk in blocks if blk[1] != "whole"]
     if windows:
-        w = table([float(blk[1]) if blk[1] != "whole" else windows[0] for blk in blocks])
-        zero = jnp.zeros(1, dt)
-        ms_w = window_mean_square(h, f, jnp.where(torque, pick(tau_rest_start), zero),
-                                  jnp.where(torque, pick(tau_rest_end), zero), w, temperature, local // n)[0]
+        w = jnp.asarray([float(blk[1]) if blk[1] != "whole" else windows[0] for blk in blocks], dt)[b]
+        rest = lambda x: jnp.reshape(x, (1,)).astype(dt)
+        ms_w = window_mean_square(h, f, rest(rest_start), rest(rest_end), w, temperature, local // n)[0]
         ms = jnp.where(whole, ms, ms_w)
     return ms / lim**2 - 1.0
 

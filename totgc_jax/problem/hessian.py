@@ -31,7 +31,8 @@ model built from the problem's structure instead of dense AD:
   duration's row and column).
 - *The coupled rows* (whole-motion and window RMS) add the Gauss-Newton term
   sum_r a_r grad g_r grad g_r^T (a_r the merit's second derivative in g_r): the ``coupled_rows``
-  largest, their gradients by one reverse pass each through that row alone (constraints.rms_row).
+  largest, their gradients by one reverse pass each through that row alone, in the one signal it reads
+  (constraints.rms_row).
 
 Left out: the inverse dynamics' second derivatives, the RMS rows' multiplier-weighted second
 derivatives in the durations (the window edges and cell lengths move with them), the Gauss-Newton
@@ -204,21 +205,28 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
         t = lam_rms + rho * g_rms
         k = min(coupled_rows, t.shape[0])
         rows = _largest(t, k)
-        row = lambda qd2, tau2, dur, r: rms_weight * C.rms_row(limits, jnp.repeat(dur / m, m), qd2, tau2, rest[0],
-                                                               rest[1], temperature, r)
-        d_qd2, d_tau2, d_dur = jax.vmap(jax.grad(row, argnums=(0, 1, 2)), (None, None, None, 0))(qd2, tau2, dur, rows)
+        # a row reads one signal, a torque or a velocity of one joint: s, its channel in (torques, velocities)
+        torque, joint = jax.vmap(lambda r: C.rms_row_signal(limits, grid.M, r))(rows)
+        s = jnp.where(torque, joint, n + joint)
+        signals = jnp.concatenate([tau, P[..., n:2 * n]], axis=-1)  # (M, 9, 2n)
+        x = jnp.moveaxis(jnp.take(signals, s, axis=-1), -1, 0)  # (k, M, 9) each row's signal
+        rest_of = lambda r: jnp.where(torque, jnp.take(r, joint), 0.0)  # (k,) its value at rest
+
+        def row(x2, dur, r0, r1, r):
+            return rms_weight * C.rms_row(limits, jnp.repeat(dur / m, m), x2, r0, r1, temperature, r)
+
+        d_x2, d_dur = jax.vmap(jax.grad(row, argnums=(0, 1)), (0, None, 0, 0, 0))(x**2, dur, rest_of(rest[0]),
+                                                                                rest_of(rest[1]), rows)
         on = jnp.sqrt(a_rms[rows])
-        w = on[:, None, None, None]
-        # the rows' gradients in the node signals (torques, then velocities), (k, N, m, 9, 2n), chained
-        # through the signals' Jacobians in the interval start states and lengths (once for all rows)
-        c_sig = jnp.concatenate([2.0 * tau * d_tau2 * w, 2.0 * P[..., n:2 * n] * d_qd2 * w], axis=-1)
-        c_sig = c_sig.reshape(k, N, m, 9, 2 * n)
+        # the rows' gradients in their signals at the nodes, (k, N, m, 9), chained through the signals'
+        # Jacobians in the interval start states and lengths (formed once for all rows, each row taking its channel)
+        c = (2.0 * x * d_x2 * on[:, None, None]).reshape(k, N, m, 9)
         J_tau_seg = J_tau.reshape(N, m, 9, n, 3 * n)
         sig_S = jnp.concatenate([jnp.einsum("imjna,ijab->imjnb", J_tau_seg, T),
                                  jnp.broadcast_to(T[:, None, :, n:2 * n], (N, m, 9, n, 3 * n))], axis=3)
         sig_h = jnp.concatenate([jnp.einsum("imjna,imja->imjn", J_tau_seg, p), p[..., n:2 * n]], axis=-1)
-        cS = jnp.einsum("kimjs,imjsb->kimb", c_sig, sig_S)
-        ch = jnp.einsum("kimjs,imjs->ki", c_sig, sig_h)
+        cS = jnp.einsum("kimj,imjkb->kimb", c, jnp.take(sig_S, s, axis=3))
+        ch = jnp.einsum("kimj,imjk->ki", c, jnp.take(sig_h, s, axis=3))
         G_seg = jax.vmap(from_starts)(cS, ch, d_dur * on[:, None])
         G = jnp.zeros((k, size + 1), dt).at[:, idx].add(G_seg)
         return H + G.T @ G
