@@ -1,26 +1,32 @@
 """Two commits' solve times on the same paths, alternated in one run: is this change faster?
 
-    python benchmarks/commit_ab.py --baseline 632470b --limit-set B --paths 0 1 2 3 --rounds 2
+    python benchmarks/commit_ab.py --baseline 632470b --limit-set B --paths 0 1 2 3 --rounds 2 [--in-process]
 
 Checks the baseline commit out into a temporary git worktree, then runs benchmarks/solver_options.py
 (default options) with each tree's package on PYTHONPATH, one process per tree and round, baseline
-first, alternating, each with its own fresh compilation cache. The times are ``tg.plan``'s per path
-after its compile; the ratio is the baseline's total over this tree's, per round and over all
-rounds. Writes benchmarks/results/<--name>.{json,md} (default commit_ab_<set>).
+first, alternating, each with its own fresh compilation cache. With ``--in-process`` both packages
+are imported into this process instead (the baseline's copied as ``totgc_jax_baseline``: its imports
+are relative), each compiles on its first ``plan`` call, and every path is then planned by the two in
+turn, which goes first alternating path by path: a load that changes over minutes on a shared machine
+weighs on both alike. The times are ``tg.plan``'s per path after its compile; the ratio is the
+baseline's total over this tree's, per round and over all rounds. Writes
+benchmarks/results/<--name>.{json,md} (default commit_ab_<set>).
 """
 from __future__ import annotations
 
 import argparse
 import datetime
+import importlib
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from planner_vs_ipopt import machine, write_results  # noqa: E402
+from planner_vs_ipopt import limit_set, machine, random_paths, write_results  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -37,6 +43,39 @@ def _run(tree: Path, args, out: Path, cache: str) -> dict:
     return json.loads(out.with_suffix(".json").read_text())
 
 
+def _in_process(args, base_tree: Path, tmp: str) -> list:
+    """The rounds of --in-process: (tree, round, runs, first call) as the subprocess runs record them."""
+    import time
+
+    shutil.copytree(base_tree / "totgc_jax", Path(tmp) / "pkgs" / "totgc_jax_baseline")
+    sys.path[:0] = [str(ROOT), str(Path(tmp) / "pkgs")]
+    packages = {"baseline": importlib.import_module("totgc_jax_baseline"), "this": importlib.import_module("totgc_jax")}
+    limits = limit_set(packages["this"].load_robot("ur5"), args.limit_set)
+    P = random_paths(packages["this"].load_robot("ur5"), limits, args.limit_set, max(args.paths) + 1, args.waypoints, 0)
+    setup, first = {}, {}
+    for label, pkg in packages.items():
+        robot = pkg.load_robot("ur5")
+        setup[label] = (pkg, robot, pkg.Limits.from_dict(limits.to_dict()))
+        t0 = time.perf_counter()
+        pkg.plan(robot, setup[label][2], P[args.paths[0]], 10)
+        first[label] = time.perf_counter() - t0
+        print(f"{label}: first call (compile included) {first[label]:.1f} s", flush=True)
+    rounds = []
+    for r in range(args.rounds):
+        runs = {"baseline": [], "this": []}
+        for k, i in enumerate(args.paths):
+            for label in (("baseline", "this") if (r + k) % 2 == 0 else ("this", "baseline")):
+                pkg, robot, lim = setup[label]
+                t0 = time.perf_counter()
+                res = pkg.plan(robot, lim, P[i], 10)
+                runs[label].append(dict(path=i, wall_s=time.perf_counter() - t0, T=res.T, status=res.status,
+                                        inner=res.inner_iterations, warm_start_inner=res.warm_start_iterations))
+        for label in ("baseline", "this"):
+            rounds.append(dict(round=r, tree=label, runs=runs[label], first_call_s=first[label]))
+            print(f"round {r} {label}: {sum(x['wall_s'] for x in runs[label]):.1f} s", flush=True)
+    return rounds
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--baseline", required=True, help="the commit to compare this tree with")
@@ -45,6 +84,7 @@ def main(argv=None):
     ap.add_argument("--waypoints", type=int, default=10)
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--name", default=None)
+    ap.add_argument("--in-process", action="store_true", help="both packages in this process, path by path in turn")
     args = ap.parse_args(argv)
     head = _git("rev-parse", "--short", "HEAD") + ("+dirty" if _git("status", "--porcelain", "--", "totgc_jax") else "")
     base = _git("rev-parse", "--short", args.baseline)
@@ -55,7 +95,9 @@ def main(argv=None):
         tree = Path(tmp) / "baseline"
         _git("worktree", "add", "--detach", str(tree), base)
         try:
-            for r in range(args.rounds):
+            if args.in_process:
+                out["rounds"] = _in_process(args, tree, tmp)
+            for r in range(0 if args.in_process else args.rounds):
                 for label, t in (("baseline", tree), ("this", ROOT)):
                     res = _run(t, args, Path(tmp) / f"{label}_{r}", tempfile.mkdtemp(dir=tmp))
                     first = res["first_call_s"]["{}"]
@@ -68,7 +110,8 @@ def main(argv=None):
     out["machine_after"] = machine()
     wall = lambda label, r=None: sum(x["wall_s"] for rd in out["rounds"] if rd["tree"] == label
                                      and (r is None or rd["round"] == r) for x in rd["runs"])
-    md = [f"# This tree ({head}) against {base}: ur5 set {args.limit_set}, paths {args.paths}, {args.waypoints} waypoints x 10 intervals", "",
+    md = [f"# This tree ({head}) against {base}: ur5 set {args.limit_set}, paths {args.paths}, {args.waypoints} waypoints x 10 intervals"
+          + (", in one process" if args.in_process else ""), "",
           f"- command: `{out['command']}`", f"- date: {out['date']}",
           f"- machine: {out['machine']['cores']} cores, load average before "
           f"{', '.join(f'{x:.1f}' for x in out['machine']['load_average'])}, after "
