@@ -23,6 +23,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -45,13 +46,14 @@ def _run(tree: Path, args, out: Path, cache: str) -> dict:
 
 def _in_process(args, base_tree: Path, tmp: str) -> list:
     """The rounds of --in-process: (tree, round, runs, first call) as the subprocess runs record them."""
-    import time
-
     shutil.copytree(base_tree / "totgc_jax", Path(tmp) / "pkgs" / "totgc_jax_baseline")
-    sys.path[:0] = [str(ROOT), str(Path(tmp) / "pkgs")]
+    sys.path.insert(0, str(Path(tmp) / "pkgs"))
     packages = {"baseline": importlib.import_module("totgc_jax_baseline"), "this": importlib.import_module("totgc_jax")}
-    limits = limit_set(packages["this"].load_robot("ur5"), args.limit_set)
-    P = random_paths(packages["this"].load_robot("ur5"), limits, args.limit_set, max(args.paths) + 1, args.waypoints, 0)
+    if Path(packages["this"].__file__).parents[1] != ROOT:
+        raise SystemExit(f"--in-process: totgc_jax is imported from {packages['this'].__file__}, not this tree")
+    robot = packages["this"].load_robot("ur5")
+    limits = limit_set(robot, args.limit_set)
+    P = random_paths(robot, limits, args.limit_set, max(args.paths) + 1, args.waypoints, 0)
     setup, first = {}, {}
     for label, pkg in packages.items():
         robot = pkg.load_robot("ur5")
