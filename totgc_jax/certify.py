@@ -306,9 +306,11 @@ def certify_many(robot: Robot, limits: Limits, W, trajectories, substeps: int = 
                 for tr in trajectories)
     if not alike:
         return [certify_many(robot, limits, Wb[None], [tr], substeps)[0] for Wb, tr in zip(W, trajectories)]
-    samples = _interval_samples(robot, trajectories, substeps)
-    rest = _rest_torques(robot, trajectories, W) if limits.torque_rms else [None] * len(trajectories)
-    return [_certificate(robot, limits, Wb, tr, smp, r) for Wb, tr, smp, r in zip(W, trajectories, samples, rest)]
+    # a diverged motion's figures overflow to inf or NaN, which fail every check (not x <= tolerance): no warnings
+    with np.errstate(over="ignore", invalid="ignore"):
+        samples = _interval_samples(robot, trajectories, substeps)
+        rest = _rest_torques(robot, trajectories, W) if limits.torque_rms else [None] * len(trajectories)
+        return [_certificate(robot, limits, Wb, tr, smp, r) for Wb, tr, smp, r in zip(W, trajectories, samples, rest)]
 
 
 def _certificate(robot: Robot, limits: Limits, W, trajectory: Trajectory, samples: Samples, rest_torque) -> Certificate:
