@@ -153,10 +153,9 @@ def _rms_blocks(limits, M: int, n: int):
     return blocks
 
 
-def _row_block(limits, M: int, n: int, r):
-    """(block b, row within it, whole-motion?, joint, torque?) of row r of :func:`rms_constraints`, by table
-    lookups, not branches, so that a batch of rows (vmap) looks up each its own."""
-    blocks = _rms_blocks(limits, M, n)
+def _row_block(blocks, n: int, r):
+    """(block b, row within it, whole-motion?, joint, torque?) of row r of :func:`rms_constraints` (its
+    blocks `_rms_blocks`), by table lookups, not branches, so that a batch of rows (vmap) looks up each its own."""
     b = sum((r >= blk[3]).astype(int) for blk in blocks[1:]) if len(blocks) > 1 else 0
     local = r - jnp.asarray([blk[3] for blk in blocks])[b]
     whole = jnp.asarray([blk[1] == "whole" for blk in blocks])[b]
@@ -166,7 +165,7 @@ def _row_block(limits, M: int, n: int, r):
 
 def rms_row_signal(limits, M: int, r):
     """(torque?, joint) of the signal that row r of :func:`rms_constraints` reads (M intervals)."""
-    _, _, _, j, torque = _row_block(limits, M, limits.n, r)
+    _, _, _, j, torque = _row_block(_rms_blocks(limits, M, limits.n), limits.n, r)
     return torque, j
 
 
@@ -176,7 +175,7 @@ def rms_row(limits, h, x2_nodes, rest_start, rest_end, temperature, r):
     a velocity). Its gradient costs a pass over the cells of that signal, not over every window."""
     dt, M, n = h.dtype, h.shape[0], limits.n
     blocks = _rms_blocks(limits, M, n)
-    b, local, whole, j, _ = _row_block(limits, M, n, r)
+    b, local, whole, j, _ = _row_block(blocks, n, r)
     f = cells(x2_nodes[..., None])  # (2M, 5, 1)
     lim = jnp.take(jnp.stack([jnp.broadcast_to(jnp.asarray(blk[2], dt), (n,)) for blk in blocks]), b * n + j)
     ms = jnp.sum(cell_integrals(h, f)) / jnp.sum(h)

@@ -209,18 +209,18 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
         torque, joint = jax.vmap(lambda r: C.rms_row_signal(limits, grid.M, r))(rows)
         s = jnp.where(torque, joint, n + joint)
         signals = jnp.concatenate([tau, P[..., n:2 * n]], axis=-1)  # (M, 9, 2n)
-        x = jnp.moveaxis(jnp.take(signals, s, axis=-1), -1, 0)  # (k, M, 9) each row's signal
+        sig = jnp.moveaxis(jnp.take(signals, s, axis=-1), -1, 0)  # (k, M, 9) each row's signal
         rest_of = lambda r: jnp.where(torque, jnp.take(r, joint), 0.0)  # (k,) its value at rest
 
         def row(x2, dur, r0, r1, r):
             return rms_weight * C.rms_row(limits, jnp.repeat(dur / m, m), x2, r0, r1, temperature, r)
 
-        d_x2, d_dur = jax.vmap(jax.grad(row, argnums=(0, 1)), (0, None, 0, 0, 0))(x**2, dur, rest_of(rest[0]),
+        d_x2, d_dur = jax.vmap(jax.grad(row, argnums=(0, 1)), (0, None, 0, 0, 0))(sig**2, dur, rest_of(rest[0]),
                                                                                 rest_of(rest[1]), rows)
         on = jnp.sqrt(a_rms[rows])
         # the rows' gradients in their signals at the nodes, (k, N, m, 9), chained through the signals'
         # Jacobians in the interval start states and lengths (formed once for all rows, each row taking its channel)
-        c = (2.0 * x * d_x2 * on[:, None, None]).reshape(k, N, m, 9)
+        c = (2.0 * sig * d_x2 * on[:, None, None]).reshape(k, N, m, 9)
         J_tau_seg = J_tau.reshape(N, m, 9, n, 3 * n)
         sig_S = jnp.concatenate([jnp.einsum("imjna,ijab->imjnb", J_tau_seg, T),
                                  jnp.broadcast_to(T[:, None, :, n:2 * n], (N, m, 9, n, 3 * n))], axis=3)
