@@ -87,6 +87,7 @@ def test_merit_derivatives_equal_dense_ad(arm, rms, cell, width):
             merit, model = _model_merit(layout, x, W, d0, robot, limits, temp, lam, rho, width)
             out = dict(zip(("value", "grad", "H", "rows"), hessian.merit_derivatives(
                 layout, x, W, d0, robot, limits, temp, lam, rho, 10_000, width=width)))
+            out["H"] = out["H"].matrix()
             out.update(g=g_of(x), merit=merit(x), model=model(x), merit_grad=jax.grad(merit)(x),
                        model_H=jax.hessian(model)(x))
             if cell:
@@ -118,9 +119,10 @@ def test_rms_weight_zero_is_the_peak_only_problem(arm):
         rows = lambda lim, **kw: (lambda x: nlp.constraint_values(layout, x, W, d0, arm, lim, 0.05, **kw))
         n_peak, m = (jax.eval_shape(rows(lim), x).shape[0] for lim in (peak, limits))
         lam = jnp.asarray(np.abs(rng.normal(size=m)) * 8.0)
+        dense = lambda r: r[:2] + (r[2].matrix(),) + r[3:]
         off, ref, g = jax.jit(lambda x: (
-            hessian.merit_derivatives(layout, x, W, d0, arm, limits, 0.05, lam, 10.0, 64, rms_weight=0.0),
-            hessian.merit_derivatives(layout, x, W, d0, arm, peak, 0.05, lam[:n_peak], 10.0, 64),
+            dense(hessian.merit_derivatives(layout, x, W, d0, arm, limits, 0.05, lam, 10.0, 64, rms_weight=0.0)),
+            dense(hessian.merit_derivatives(layout, x, W, d0, arm, peak, 0.05, lam[:n_peak], 10.0, 64)),
             rows(limits, rms_weight=0.0)(x)))(x)
         rms_lam = jnp.sum(lam[n_peak:] ** 2) / (2 * 10.0)  # max(0, lam)^2 - lam^2 of the switched-off rows: 0
         np.testing.assert_allclose(off[0], ref[0], rtol=1e-12, atol=1e-12 * float(rms_lam))

@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 
 from totgc_jax.solver import alm
+from totgc_jax.solver.linear import DenseHessian
 from totgc_jax.solver.newton import newton_minimize
 
 
@@ -12,7 +13,7 @@ def test_newton_minimises_a_nonconvex_function_from_an_indefinite_start():
     """Rosenbrock from (-1.2, 1): the shift makes the indefinite Hessian usable; reaches (1, 1)."""
     f = lambda x: (1 - x[0]) ** 2 + 100 * (x[1] - x[0] ** 2) ** 2
     with jax.enable_x64(True):
-        d = lambda x: (f(x), jax.grad(f)(x), jax.hessian(f)(x), jnp.zeros(0))
+        d = lambda x: (f(x), jax.grad(f)(x), DenseHessian(jax.hessian(f)(x)), jnp.zeros(0))
         r = jax.jit(lambda x: newton_minimize(lambda z: (f(z), jnp.zeros(0)), d, x, 100, 1e-10, 1e-4))(
             jnp.asarray([-1.2, 1.0]))
         np.testing.assert_allclose(r.x, [1.0, 1.0], atol=1e-8)
@@ -33,7 +34,7 @@ def test_alm_with_newton_inner_solves_a_constrained_problem(penalty_width):
 
         def derivatives(x, lam, rho, temp, width):
             m = lambda z: merit(z, lam, rho, temp, width)
-            return m(x), jax.grad(m)(x), jax.hessian(m)(x), cons(x, temp)
+            return m(x), jax.grad(m)(x), DenseHessian(jax.hessian(m)(x)), cons(x, temp)
 
         opts = alm.ALMOptions(temperature0=1e-3, penalty_width=penalty_width)
         r = jax.jit(lambda x: alm.solve(obj, cons, derivatives, x, opts))(jnp.asarray([0.5, 0.0]))

@@ -41,12 +41,14 @@ in the interval lengths.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import jax
 import jax.numpy as jnp
 
 from ..robot import payload as _payload
-from ..solver import alm
+from ..solver import alm, linear
 from . import constraints as C
 from . import nlp
 from .grid import interval_nodes
@@ -82,7 +84,8 @@ def _weights(t, rho, width):
 
 def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, lam, rho, coupled_rows: int,
                       width=0.0, rms_weight=1.0):
-    """Value, gradient (size,) and Gauss-Newton Hessian (size, size) of the merit at x (module
+    """Value, gradient (size,) and Gauss-Newton Hessian (a solver/linear.BlockHessian: the segments' blocks
+    and the coupled rows' term) of the merit at x (module
     docstring), max(0, .) smoothed over ``width`` (in g, alm.positive_part; the number 0: the PHR merit),
     and the constraint values g (m,) at x, the RMS rows times ``rms_weight`` (nlp.constraint_values)."""
     n, grid = layout.n, layout.grid
@@ -199,11 +202,10 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
     H_seg = H_seg + jax.vmap(curvature)(xi, W[:-1], W[1:], d0, cP_seg, cdur)
     size = layout.size
     grad = jnp.zeros(size + 1, dt).at[idx].add(to_segments(cP_seg, cdur))[:size]
-    H = jnp.zeros((size + 1, size + 1), dt).at[idx[:, :, None], idx[:, None, :]].add(H_seg)
+    k = min(coupled_rows, g_rms.shape[0]) if rms else 0
 
-    def coupled(H):  # Gauss-Newton term of the coupled rows with the largest lam + rho g
+    def coupled():  # Gauss-Newton term's factor G (k, size): the coupled rows with the largest lam + rho g
         t = lam_rms + rho * g_rms
-        k = min(coupled_rows, t.shape[0])
         rows = _largest(t, k)
         # a row reads one signal, a torque or a velocity of one joint: s, its channel in (torques, velocities)
         torque, joint = jax.vmap(lambda r: C.rms_row_signal(limits, grid.M, r))(rows)
@@ -228,13 +230,19 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
         cS = jnp.einsum("kimj,imjkb->kimb", c, jnp.take(sig_S, s, axis=3))
         ch = jnp.einsum("kimj,imjk->ki", c, jnp.take(sig_h, s, axis=3))
         G_seg = jax.vmap(from_starts)(cS, ch, d_dur * on[:, None])
-        G = jnp.zeros((k, size + 1), dt).at[:, idx].add(G_seg)
-        return H + G.T @ G
+        return jnp.zeros((k, size + 1), dt).at[:, idx].add(G_seg)[:, :size]
 
-    if rms and coupled_rows > 0:  # zero at rms_weight 0 (the peak-only stage): skipped there
-        H = jax.lax.cond(jnp.asarray(rms_weight) != 0, coupled, lambda H: H, H)
+    # zero at rms_weight 0 (the peak-only stage): skipped there
+    G = jax.lax.cond(jnp.asarray(rms_weight) != 0, coupled, lambda: jnp.zeros((k, size), dt)) if k else jnp.zeros((0, size), dt)
     g = jnp.concatenate([g_peak, g_rms]) if rms else g_peak
-    return value, grad, H[:size, :size], g
+    return value, grad, linear.BlockHessian(H_seg, G, _pattern(layout)), g
+
+
+@functools.lru_cache(maxsize=None)
+def _pattern(layout: nlp.Layout) -> linear.BlockPattern:
+    """The Hessian's blocks: a segment's variables (nlp.Layout.segment_index), its duration and
+    accelerations its own, its waypoint velocities shared with its neighbours."""
+    return linear.BlockPattern.make(layout.segment_index(), np.arange(1, 1 + 2 * layout.n), layout.size)
 
 
 def _largest(t, k: int, block: int = 32):

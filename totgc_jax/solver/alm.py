@@ -101,7 +101,7 @@ def solve(objective: Callable, constraints: Callable, merit_derivatives: Callabl
 
     merit_derivatives(x, lam, rho, temperature, width) -> (value, gradient, Hessian) of the merit (the
     module docstring, max(0, .) smoothed over ``width`` in g) and constraints(x, temperature): the Newton
-    step's model.
+    step's model, the Hessian a solver/linear.py Hessian.
     outer_iterations: at most this many outer iterations (int, may be traced; default
     ``opts.outer_iterations``). multipliers0: the multipliers to start from (m,) (default 0). newton_gtol:
     the Newton subproblems' tolerance (may be traced; default ``opts.newton_gtol``).

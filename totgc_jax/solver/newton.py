@@ -2,7 +2,8 @@
 
 Each iteration takes the value, gradient and (generalised) Hessian of the function at the
 current point from ``derivatives``, factors ``H + delta I`` by Cholesky (delta raised tenfold
-until the factor exists: the shift makes an indefinite model convex), and backtracks along the
+until the factor exists: the shift makes an indefinite model convex; the Hessian is a
+solver/linear.py Hessian, dense or of blocks), and backtracks along the
 Newton direction with value-only evaluations (``value``). The shift falls after a full step and
 rises after a shortened one, as in Levenberg-Marquardt, so that far from a minimum the step
 turns towards the gradient and near one it is the Newton step.
@@ -32,23 +33,24 @@ class NewtonResult(NamedTuple):
 
 
 def _factor(H, shift):
-    """Cholesky factor of H + delta I with the smallest delta >= shift (tenfold steps) that has one."""
-    eye = jnp.eye(H.shape[0], dtype=H.dtype)
+    """(delta, factor of H + delta I) with the smallest delta >= shift (tenfold steps) that has one
+    (H: a solver/linear.py Hessian)."""
 
     def fails(c):
-        return ~jnp.all(jnp.isfinite(c[1])) & (c[0] < MAX_SHIFT)
+        return ~c[1].ok & (c[0] < MAX_SHIFT)
 
     def raise_shift(c):
         d = jnp.maximum(10.0 * c[0], 1e-8)
-        return d, jnp.linalg.cholesky(H + d * eye)
+        return d, H.factor(d)
 
-    return jax.lax.while_loop(fails, raise_shift, (shift, jnp.linalg.cholesky(H + shift * eye)))
+    return jax.lax.while_loop(fails, raise_shift, (shift, H.factor(shift)))
 
 
 def newton_minimize(value: Callable, derivatives: Callable, x0, max_iterations, gtol, shift0) -> NewtonResult:
     """Minimise a function from x0 with at most ``max_iterations`` Newton steps.
 
-    value(x) -> (f, aux); derivatives(x) -> (f, gradient, Hessian, aux). Stops when max |gradient| <= gtol.
+    value(x) -> (f, aux); derivatives(x) -> (f, gradient, Hessian, aux), the Hessian a solver/linear.py
+    Hessian (``factor(shift)``). Stops when max |gradient| <= gtol.
     ``max_iterations`` and ``gtol`` may be traced (the peak-only stage and the full problem share one program).
     """
     dt = x0.dtype
@@ -64,8 +66,8 @@ def newton_minimize(value: Callable, derivatives: Callable, x0, max_iterations, 
         x = st["x"]
         f, g, H, aux = derivatives(x)
         gnorm = jnp.max(jnp.abs(g))
-        shift, L = _factor(H, st["shift"])
-        d = -jax.scipy.linalg.cho_solve((L, True), g)
+        shift, factor = _factor(H, st["shift"])
+        d = -factor.solve(g)
         slope = jnp.dot(g, d)
 
         def backtrack(ls):
