@@ -27,12 +27,12 @@ def test_block_solve_equals_the_dense_solve():
         for blocks, shift in ((B, 1e-6), (B - 0.2 * jnp.eye(layout.segment_size), 2.0)):
             H = BlockHessian(blocks, G, hessian._pattern(layout))
             dense = DenseHessian(H.matrix() - G.T @ G)  # without the low-rank term: its factor decides ok
-            assert bool(H.factor(shift).ok) == bool(dense.factor(shift).ok) is True
-            d = H.factor(shift).solve(b)
-            np.testing.assert_allclose(d, DenseHessian(H.matrix()).factor(shift).solve(b), rtol=1e-10, atol=1e-12)
+            d, ok = H.solve(shift, b)
+            assert bool(ok) == bool(dense.solve(shift, b)[1]) is True
+            np.testing.assert_allclose(d, DenseHessian(H.matrix()).solve(shift, b)[0], rtol=1e-10, atol=1e-12)
             np.testing.assert_allclose((H.matrix() + shift * jnp.eye(layout.size)) @ d, b, atol=1e-10)
         indefinite = BlockHessian(B - 0.2 * jnp.eye(layout.segment_size), G, hessian._pattern(layout))
-        assert not bool(indefinite.factor(1e-6).ok)
+        assert not bool(indefinite.solve(1e-6, b)[1])
 
 
 def test_block_solve_of_one_segment():
@@ -43,4 +43,4 @@ def test_block_solve_of_one_segment():
         B, G = _blocks(layout, rng, 3)
         H = BlockHessian(B, G, hessian._pattern(layout))
         b = jnp.asarray(rng.normal(size=layout.size))
-        np.testing.assert_allclose(H.factor(1e-3).solve(b), DenseHessian(H.matrix()).factor(1e-3).solve(b), rtol=1e-10)
+        np.testing.assert_allclose(H.solve(1e-3, b)[0], DenseHessian(H.matrix()).solve(1e-3, b)[0], rtol=1e-10)

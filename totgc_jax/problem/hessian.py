@@ -34,6 +34,10 @@ model built from the problem's structure instead of dense AD:
   largest, their gradients by one reverse pass each through that row alone, in the one signal it reads
   (constraints.rms_row).
 
+The Hessian stays in that form, a solver/linear.BlockHessian: one block per segment (its duration and
+accelerations its own, its waypoint velocities shared with its neighbours) and the coupled rows'
+gradients G (the term G^T G), which the Newton step factors block by block.
+
 Left out: the inverse dynamics' second derivatives, the RMS rows' multiplier-weighted second
 derivatives in the durations (the window edges and cell lengths move with them), the Gauss-Newton
 term of coupled rows beyond the ``coupled_rows`` largest, and the vertex rows' second derivatives
@@ -242,7 +246,7 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
 def _pattern(layout: nlp.Layout) -> linear.BlockPattern:
     """The Hessian's blocks: a segment's variables (nlp.Layout.segment_index), its duration and
     accelerations its own, its waypoint velocities shared with its neighbours."""
-    return linear.BlockPattern.make(layout.segment_index(), np.arange(1, 1 + 2 * layout.n), layout.size)
+    return linear.BlockPattern.make(layout.segment_index(), (1, 1 + 2 * layout.n), layout.size)
 
 
 def _largest(t, k: int, block: int = 32):

@@ -1,16 +1,16 @@
-"""The Newton step's linear algebra: Cholesky factors of H + delta I and solves with them.
+"""The Newton step's linear algebra: solves of (H + shift I) x = b by Cholesky factors.
 
-A Hessian is an object with ``factor(shift) -> Factor``; a Factor has ``ok`` (the factor exists:
-H + shift I is positive definite) and ``solve(b)``. Two kinds:
+A Hessian is an object with ``solve(shift, b) -> (x, ok)``, ``ok`` false where H + shift I is not
+positive definite (x is then not finite). Two kinds:
 
 - `DenseHessian`: a matrix (n, n), one dense Cholesky factor.
 - `BlockHessian`: overlapping diagonal blocks plus a low-rank term, ``H = sum_i E_i B_i E_i^T +
   G^T G``, each block's entries split into its own (no other block reads them) and shared ones
-  (the waypoint velocities between a path's segments): its own entries are eliminated block by
-  block (one small Cholesky factor each), the shared ones by the dense Schur complement, and the
-  low-rank term by the Sherman-Morrison-Woodbury formula (the capacitance matrix I + G M^-1 G^T,
-  positive definite whenever M = H - G^T G + shift I is). So ``ok`` is that of M: a shift that
-  makes M positive definite.
+  (the waypoint velocities between a path's segments, each shared by two neighbouring blocks): its
+  own entries are eliminated block by block (one small Cholesky factor each), the shared ones by
+  the block-tridiagonal Schur complement, and the low-rank term by the Sherman-Morrison-Woodbury
+  formula (the capacitance matrix I + G M^-1 G^T, positive definite whenever M = H - G^T G + shift I
+  is). So ``ok`` is that of M: a shift that makes M positive definite.
 """
 from __future__ import annotations
 
@@ -31,55 +31,62 @@ def _finite(*arrays):
     return functools.reduce(jnp.logical_and, [jnp.all(jnp.isfinite(a)) for a in arrays])
 
 
-class DenseFactor(NamedTuple):
-    L: jax.Array  # (n, n) lower Cholesky factor of H + shift I (NaN where it does not exist)
-
-    @property
-    def ok(self):
-        return _finite(self.L)
-
-    def solve(self, b):
-        return _cho_solve(self.L, b)
-
-
 class DenseHessian(NamedTuple):
     H: jax.Array  # (n, n)
 
-    def factor(self, shift) -> DenseFactor:
-        return DenseFactor(jnp.linalg.cholesky(self.H + shift * jnp.eye(self.H.shape[0], dtype=self.H.dtype)))
-
-    def matrix(self):
-        return self.H
+    def solve(self, shift, b):
+        """(H + shift I)^-1 b for b (n,), and whether H + shift I is positive definite."""
+        L = jnp.linalg.cholesky(self.H + shift * jnp.eye(self.H.shape[0], dtype=self.H.dtype))
+        return _cho_solve(L, b), _finite(L)
 
 
 @dataclasses.dataclass(frozen=True)
 class BlockPattern:
     """Where the blocks sit: ``index`` (K, s) is the position of every block entry in a vector of
-    ``size`` + 1 entries, the last one a fixed zero that a block entry may point to (a path's rest
-    velocities); ``shared`` the block-local positions of the entries other blocks may share. The
-    other entries of every block are its own: no two blocks, and no shared entry, point to them.
-    Hashable (static under jit)."""
+    ``size`` + 1 entries, the last one a fixed zero; the block-local entries a <= k < b, ``shared`` =
+    (a, b), are shared along a chain: the first half with the block before, the second half with the
+    block after (the first block's first half and the last block's second half point to the fixed
+    zero: a path's rest velocities). The other entries of every block are its own: no two blocks, and no
+    shared entry, point to them. Hashable (static under jit)."""
 
     index: tuple  # (K, s) nested tuples of ints
-    shared: tuple  # ints, block-local positions
+    shared: tuple  # (a, b) block-local range, b - a even
     size: int
 
     @staticmethod
-    def make(index: np.ndarray, shared, size: int) -> "BlockPattern":
-        return BlockPattern(tuple(map(tuple, np.asarray(index).tolist())), tuple(int(k) for k in shared), int(size))
+    def make(index: np.ndarray, shared: tuple, size: int) -> "BlockPattern":
+        return BlockPattern(tuple(map(tuple, np.asarray(index).tolist())), tuple(map(int, shared)), int(size))
+
+    def own(self, x, axis):
+        """The blocks' own entries of x along ``axis`` (block-local positions outside ``shared``)."""
+        a, b = self.shared
+        take = lambda lo, hi: jax.lax.slice_in_dim(x, lo, hi, axis=axis)
+        return jnp.concatenate([take(0, a), take(b, x.shape[axis])], axis=axis)
 
     @functools.cached_property
-    def arrays(self):
-        """(own local positions (p,), own global positions (K, p), shared global positions (K, q), the
-        Schur system's position of every shared entry (K, q), its global positions (c,)); the Schur system
-        has c + 1 entries, the last one the fixed zero."""
-        index = np.asarray(self.index)
-        own = np.setdiff1d(np.arange(index.shape[1]), self.shared)
-        g_own, g_shared = index[:, own], index[:, list(self.shared)]
-        shared_vars = np.unique(g_shared[g_shared != self.size])
-        assert len(np.unique(g_own)) == g_own.size and not np.isin(g_own, g_shared).any() and (g_own < self.size).all()
-        schur = np.where(g_shared == self.size, len(shared_vars), np.searchsorted(shared_vars, g_shared))
-        return own, g_own, g_shared, schur, shared_vars
+    def order(self):
+        """(size,) the variables in block order: every block's own ones (block by block), then the shared
+        ones along the chain; and (size,) its inverse."""
+        index, (a, b) = np.asarray(self.index), self.shared
+        half = (b - a) // 2
+        left, right = index[:, a:a + half], index[:, a + half:b]
+        assert (left[0] == self.size).all() and (right[-1] == self.size).all() and (right[:-1] == left[1:]).all()
+        order = np.concatenate([np.concatenate([index[:, :a], index[:, b:]], axis=1).ravel(), right[:-1].ravel()])
+        assert np.array_equal(np.sort(order), np.arange(self.size)), "own entries shared or missing"
+        return order, np.argsort(order)
+
+
+def _chain(t):
+    """(K, 2q, ...) halves of every block's shared entries -> (K - 1, q, ...) summed at the shared entries
+    between block k and k + 1 (the second half of block k, the first of block k + 1)."""
+    q = t.shape[1] // 2
+    return t[:-1, q:] + t[1:, :q]
+
+
+def _unchain(x):
+    """(K - 1, q, ...) shared entries -> (K, 2q, ...) each block's two halves, zero at the chain's ends."""
+    ext = jnp.pad(x, [(1, 1)] + [(0, 0)] * (x.ndim - 1))
+    return jnp.concatenate([ext[:-1], ext[1:]], axis=1)
 
 
 @functools.partial(jax.tree_util.register_dataclass, data_fields=["blocks", "low_rank"], meta_fields=["pattern"])
@@ -98,57 +105,38 @@ class BlockHessian:
         H = jnp.zeros((size + 1, size + 1), self.blocks.dtype).at[index[:, :, None], index[:, None, :]].add(self.blocks)
         return H[:size, :size] + self.low_rank.T @ self.low_rank
 
-    def factor(self, shift) -> "BlockFactor":
-        own, _, _, schur, shared_vars = self.pattern.arrays
-        shared = np.asarray(self.pattern.shared)
+    def solve(self, shift, b):
+        """(H + shift I)^-1 b for b (size,), and whether M = H - G^T G + shift I is positive definite."""
+        pat, (lo, hi) = self.pattern, self.pattern.shared
         B, G, dt = self.blocks, self.low_rank, self.blocks.dtype
-        A = B[:, own[:, None], own] + shift * jnp.eye(len(own), dtype=dt)  # (K, p, p) own x own
-        C = B[:, own[:, None], shared]  # (K, p, q) own x shared
+        K, q = B.shape[0], (hi - lo) // 2
+        A = pat.own(pat.own(B, 1), 2) + shift * jnp.eye(B.shape[1] - 2 * q, dtype=dt)  # (K, p, p) own x own
+        C = pat.own(B[:, :, lo:hi], 1)  # (K, p, 2q) own x shared
         LA = jnp.linalg.cholesky(A)
         X = jax.vmap(_cho_solve)(LA, C)  # A^-1 C
-        c = len(shared_vars)
-        S = jnp.zeros((c + 1, c + 1), dt).at[schur[:, :, None], schur[:, None, :]].add(
-            B[:, shared[:, None], shared] - jnp.einsum("kpa,kpb->kab", C, X))
-        LS = jnp.linalg.cholesky(S[:c, :c] + shift * jnp.eye(c, dtype=dt))  # the fixed zero's row and column dropped
-        Z = _solve_blocks(self.pattern, LA, C, X, LS, G.T)  # M^-1 G^T (size, r)
+        E = B[:, lo:hi, lo:hi] - jnp.swapaxes(C, 1, 2) @ X  # (K, 2q, 2q): each block's part of the Schur complement
+        # the Schur complement on the K - 1 shared groups, block tridiagonal: group k's diagonal block from
+        # blocks k and k + 1, the block between groups k and k + 1 from block k + 1
+        diag = E[:-1, q:, q:] + E[1:, :q, :q]
+        up = jnp.pad(E[1:-1, :q, q:], [(0, 1), (0, 0), (0, 0)])
+        S = jnp.einsum("kl,kab->kalb", jnp.eye(K - 1, dtype=dt), diag)
+        S_up = jnp.einsum("kl,kab->kalb", jnp.eye(K - 1, K - 1, 1, dtype=dt), up)
+        S = (S + S_up + jnp.transpose(S_up, (2, 3, 0, 1))).reshape((K - 1) * q, (K - 1) * q)
+        LS = jnp.linalg.cholesky(S + shift * jnp.eye(S.shape[0], dtype=dt))
+        # M^-1 [b, G^T] in one pass, then Woodbury: (M + G^T G)^-1 b = v - Z (I + G Z)^-1 G v
+        VZ = _solve_blocks(pat, LA, C, X, LS, jnp.concatenate([b[:, None], G.T], axis=1))
+        v, Z = VZ[:, 0], VZ[:, 1:]
         LK = jnp.linalg.cholesky(jnp.eye(G.shape[0], dtype=dt) + G @ Z)
-        return BlockFactor(LA, C, X, LS, G, Z, LK, self.pattern)
+        return v - Z @ _cho_solve(LK, G @ v), _finite(LA, LS)
 
 
 def _solve_blocks(pattern: BlockPattern, LA, C, X, LS, b):
-    """M^-1 b for b (size, r), M = H - G^T G + shift I from the factors of `BlockHessian.factor`: every
-    block's own entries eliminated, the Schur system on the shared ones solved, then back-substituted."""
-    _, g_own, _, schur, shared_vars = pattern.arrays
-    c = len(shared_vars)
-    w = jax.vmap(_cho_solve)(LA, b[g_own])  # (K, p, r)
-    coupling = jnp.zeros((c + 1,) + b.shape[1:], b.dtype).at[schur].add(jnp.einsum("kpa,kpr->kar", C, w))
-    xs = _cho_solve(LS, b[shared_vars] - coupling[:c])
-    xs_ext = jnp.concatenate([xs, jnp.zeros((1,) + b.shape[1:], b.dtype)])  # the fixed zero
-    x_own = w - jnp.einsum("kpa,kar->kpr", X, xs_ext[schur])
-    return jnp.zeros_like(b).at[g_own].set(x_own).at[shared_vars].set(xs)
-
-
-@functools.partial(jax.tree_util.register_dataclass, data_fields=["LA", "C", "X", "LS", "G", "Z", "LK"],
-                   meta_fields=["pattern"])
-@dataclasses.dataclass(frozen=True)
-class BlockFactor:
-    """The factors of `BlockHessian.factor`: of every block's own part (LA), of the Schur complement on
-    the shared entries (LS), and of the low-rank term's capacitance matrix I + G M^-1 G^T (LK)."""
-
-    LA: jax.Array  # (K, p, p)
-    C: jax.Array  # (K, p, q) the blocks' own x shared parts
-    X: jax.Array  # (K, p, q) LA's solve of C
-    LS: jax.Array  # (c, c)
-    G: jax.Array  # (r, size) the low-rank term
-    Z: jax.Array  # (size, r) M^-1 G^T
-    LK: jax.Array  # (r, r)
-    pattern: BlockPattern
-
-    @property
-    def ok(self):
-        return _finite(self.LA, self.LS)
-
-    def solve(self, b):
-        """(H + shift I)^-1 b for b (size,)."""
-        v = _solve_blocks(self.pattern, self.LA, self.C, self.X, self.LS, b[:, None])[:, 0]
-        return v - self.Z @ _cho_solve(self.LK, self.G @ v)
+    """M^-1 b for b (size, r), M = H - G^T G + shift I, from `BlockHessian.solve`'s factors: every block's
+    own entries eliminated, the Schur system on the shared ones solved, then back-substituted."""
+    order, unorder = pattern.order
+    (K, p, _), q, r = LA.shape, (pattern.shared[1] - pattern.shared[0]) // 2, b.shape[1]
+    b = b[order]
+    w = jax.vmap(_cho_solve)(LA, b[:K * p].reshape(K, p, r))  # (K, p, r)
+    xs = _cho_solve(LS, b[K * p:] - _chain(jnp.swapaxes(C, 1, 2) @ w).reshape((K - 1) * q, r))
+    x_own = w - X @ _unchain(xs.reshape(K - 1, q, r))
+    return jnp.concatenate([x_own.reshape(K * p, r), xs])[unorder]

@@ -32,25 +32,26 @@ class NewtonResult(NamedTuple):
     shift: jax.Array  # the Hessian shift at the end, to warm-start a related minimisation
 
 
-def _factor(H, shift):
-    """(delta, factor of H + delta I) with the smallest delta >= shift (tenfold steps) that has one
-    (H: a solver/linear.py Hessian)."""
+def _shifted_solve(H, g, shift):
+    """(delta, (H + delta I)^-1 g) with the smallest delta >= shift (tenfold steps) for which H + delta I
+    has a Cholesky factor (H: a solver/linear.py Hessian)."""
 
     def fails(c):
-        return ~c[1].ok & (c[0] < MAX_SHIFT)
+        return ~c[3] | (~c[2] & (c[0] < MAX_SHIFT))
 
-    def raise_shift(c):
-        d = jnp.maximum(10.0 * c[0], 1e-8)
-        return d, H.factor(d)
+    def raise_shift(c):  # the first pass solves at shift itself: H.solve is traced once
+        d = jnp.where(c[3], jnp.maximum(10.0 * c[0], 1e-8), c[0])
+        return (d, *H.solve(d, g), jnp.asarray(True))
 
-    return jax.lax.while_loop(fails, raise_shift, (shift, H.factor(shift)))
+    d, x, _, _ = jax.lax.while_loop(fails, raise_shift, (shift, jnp.zeros_like(g), jnp.asarray(False), jnp.asarray(False)))
+    return d, x
 
 
 def newton_minimize(value: Callable, derivatives: Callable, x0, max_iterations, gtol, shift0) -> NewtonResult:
     """Minimise a function from x0 with at most ``max_iterations`` Newton steps.
 
     value(x) -> (f, aux); derivatives(x) -> (f, gradient, Hessian, aux), the Hessian a solver/linear.py
-    Hessian (``factor(shift)``). Stops when max |gradient| <= gtol.
+    Hessian (``solve(shift, b)``). Stops when max |gradient| <= gtol.
     ``max_iterations`` and ``gtol`` may be traced (the peak-only stage and the full problem share one program).
     """
     dt = x0.dtype
@@ -66,8 +67,7 @@ def newton_minimize(value: Callable, derivatives: Callable, x0, max_iterations, 
         x = st["x"]
         f, g, H, aux = derivatives(x)
         gnorm = jnp.max(jnp.abs(g))
-        shift, factor = _factor(H, st["shift"])
-        d = -factor.solve(g)
+        shift, d = _shifted_solve(H, -g, st["shift"])
         slope = jnp.dot(g, d)
 
         def backtrack(ls):
