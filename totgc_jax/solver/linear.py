@@ -73,7 +73,7 @@ class BlockPattern:
         assert (left[0] == self.size).all() and (right[-1] == self.size).all() and (right[:-1] == left[1:]).all()
         order = np.concatenate([np.concatenate([index[:, :a], index[:, b:]], axis=1).ravel(), right[:-1].ravel()])
         assert np.array_equal(np.sort(order), np.arange(self.size)), "own entries shared or missing"
-        return order, np.argsort(order)
+        return order.astype(np.int32), np.argsort(order).astype(np.int32)
 
 
 def _chain(t):
