@@ -48,6 +48,7 @@ def main(argv=None):
 
     from totgc_jax.problem import hessian, nlp
     from totgc_jax.problem.grid import Grid
+    from totgc_jax.solver import linear
 
     robot = tg.load_robot(args.robot)
     limits = limit_set(robot, args.limit_set)
@@ -85,8 +86,14 @@ def main(argv=None):
                                       jnp.arange(3 * n)), P),
             "torque Jacobian at every node (n reverse passes, as merit_derivatives)": (
                 torque_jacobian_reverse, P),
-            "Cholesky of the Hessian's size": (jnp.linalg.cholesky, jnp.eye(layout.size) * 2.0),
         }
+        _, grad, H, _ = jax.jit(lambda x: hessian.merit_derivatives(layout, x, W, d0, robot, limits, temp, lam, rho,
+                                                                    hessian.COUPLED_ROWS, 0.03 * temp))(x)
+        shift = 1e-4 * float(jnp.max(jnp.abs(H.blocks)))
+        pieces["Newton step's solve: the Hessian's segment blocks and coupled rows (solver/linear.BlockHessian)"] = (
+            lambda H, g: H.solve(shift, g), H, grad)
+        pieces["the same solve with the dense matrix: formed, one Cholesky factor (solver/linear.DenseHessian)"] = (
+            lambda H, g: linear.DenseHessian(H.matrix()).solve(shift, g), H, grad)
         for k in (0, hessian.COUPLED_ROWS):
             pieces[f"merit_derivatives, {k} coupled rows"] = (
                 lambda x, k=k: hessian.merit_derivatives(layout, x, W, d0, robot, limits, temp, lam, rho, k,
