@@ -236,8 +236,9 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
         G_seg = jax.vmap(from_starts)(cS, ch, d_dur * on[:, None])
         return jnp.zeros((k, size + 1), dt).at[:, idx].add(G_seg)[:, :size]
 
-    # zero at rms_weight 0 (the peak-only stage): skipped there
-    G = jax.lax.cond(jnp.asarray(rms_weight) != 0, coupled, lambda: jnp.zeros((k, size), dt)) if k else jnp.zeros((0, size), dt)
+    G = jnp.zeros((k, size), dt)
+    if k:  # zero at rms_weight 0 (the peak-only stage): skipped there
+        G = jax.lax.cond(jnp.asarray(rms_weight) != 0, coupled, lambda: G)
     g = jnp.concatenate([g_peak, g_rms]) if rms else g_peak
     return value, grad, linear.BlockHessian(H_seg, G, _pattern(layout)), g
 

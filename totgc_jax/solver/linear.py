@@ -118,7 +118,7 @@ class BlockHessian:
         # the Schur complement on the K - 1 shared groups, block tridiagonal: group k's diagonal block from
         # blocks k and k + 1, the block between groups k and k + 1 from block k + 1
         diag = E[:-1, q:, q:] + E[1:, :q, :q]
-        up = jnp.pad(E[1:-1, :q, q:], [(0, 1), (0, 0), (0, 0)])
+        up = E[1:, :q, q:]  # the last one, past the chain's end, meets a zero row of eye(K - 1, K - 1, 1)
         S = jnp.einsum("kl,kab->kalb", jnp.eye(K - 1, dtype=dt), diag)
         S_up = jnp.einsum("kl,kab->kalb", jnp.eye(K - 1, K - 1, 1, dtype=dt), up)
         S = (S + S_up + jnp.transpose(S_up, (2, 3, 0, 1))).reshape((K - 1) * q, (K - 1) * q)

@@ -43,7 +43,8 @@ def _shifted_solve(H, g, shift):
         d = jnp.where(c[3], jnp.maximum(10.0 * c[0], 1e-8), c[0])
         return (d, *H.solve(d, g), jnp.asarray(True))
 
-    d, x, _, _ = jax.lax.while_loop(fails, raise_shift, (shift, jnp.zeros_like(g), jnp.asarray(False), jnp.asarray(False)))
+    no = jnp.asarray(False)
+    d, x, _, _ = jax.lax.while_loop(fails, raise_shift, (shift, jnp.zeros_like(g), no, no))
     return d, x
 
 
