@@ -205,7 +205,11 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
 
     H_seg = H_seg + jax.vmap(curvature)(xi, W[:-1], W[1:], d0, cP_seg, cdur)
     size = layout.size
-    grad = jnp.zeros(size + 1, dt).at[idx].add(to_segments(cP_seg, cdur))[:size]
+
+    def from_segments(v):  # (..., N, size_i) entries of each segment's variables -> (..., size), summed
+        return jnp.zeros(v.shape[:-2] + (size + 1,), dt).at[..., idx].add(v)[..., :size]
+
+    grad = from_segments(to_segments(cP_seg, cdur))
     k = min(coupled_rows, g_rms.shape[0]) if rms else 0
 
     def coupled():  # Gauss-Newton term's factor G (k, size): the coupled rows with the largest lam + rho g
@@ -234,7 +238,7 @@ def merit_derivatives(layout: nlp.Layout, x, W, d0, robot, limits, temperature, 
         cS = jnp.einsum("kimj,imjkb->kimb", c, jnp.take(sig_S, s, axis=3))
         ch = jnp.einsum("kimj,imjk->ki", c, jnp.take(sig_h, s, axis=3))
         G_seg = jax.vmap(from_starts)(cS, ch, d_dur * on[:, None])
-        return jnp.zeros((k, size + 1), dt).at[:, idx].add(G_seg)[:, :size]
+        return from_segments(G_seg)
 
     G = jnp.zeros((k, size), dt)
     if k:  # zero at rms_weight 0 (the peak-only stage): skipped there
